@@ -63,14 +63,13 @@ impl<const N: usize> SubAssign for Dual<N> {
         }
     }
 }
+// the product rule: d(ab) = a db + b da
+#[allow(clippy::suspicious_arithmetic_impl)]
 impl<const N: usize> Mul for Dual<N> {
     type Output = Self;
     #[inline]
     fn mul(self, o: Self) -> Self {
-        let mut eps = [0.0; N];
-        for k in 0..N {
-            eps[k] = self.re * o.eps[k] + o.re * self.eps[k];
-        }
+        let eps = std::array::from_fn(|k| self.re * o.eps[k] + o.re * self.eps[k]);
         Dual { re: self.re * o.re, eps }
     }
 }
@@ -86,10 +85,7 @@ impl<const N: usize> Div for Dual<N> {
     fn div(self, o: Self) -> Self {
         let inv = 1.0 / o.re;
         let re = self.re * inv;
-        let mut eps = [0.0; N];
-        for k in 0..N {
-            eps[k] = (self.eps[k] - re * o.eps[k]) * inv;
-        }
+        let eps = std::array::from_fn(|k| (self.eps[k] - re * o.eps[k]) * inv);
         Dual { re, eps }
     }
 }
@@ -146,10 +142,7 @@ impl<const N: usize> Real for Dual<N> {
     fn atan2(self, x: Self) -> Self {
         let r2 = self.re * self.re + x.re * x.re;
         let (a, b) = (x.re / r2, -self.re / r2);
-        let mut eps = [0.0; N];
-        for k in 0..N {
-            eps[k] = a * self.eps[k] + b * x.eps[k];
-        }
+        let eps = std::array::from_fn(|k| a * self.eps[k] + b * x.eps[k]);
         Dual { re: self.re.atan2(x.re), eps }
     }
     #[inline]

@@ -28,7 +28,7 @@
 //! K_ij = d rᵢ(X ⊕ ε e_j)/dε is that same residual evaluated in forward-mode dual numbers
 //! (`beam::dual`), exact to round-off. K is not symmetric away from equilibrium: with g the
 //! residual and H the Hessian of the pull-back W(X ⊕ q) at q = 0,
-//!   K = H − ½ blockdiag(0, [g_θ₁]×, 0, [g_θ₂]×, …),
+//!   K = H − ½ blockdiag(0, \[g_θ₁\]×, 0, \[g_θ₂\]×, …),
 //! so sym(K) = H ([`ElementOutput::symmetrize`]).
 
 use super::dual::Dual;

@@ -285,11 +285,12 @@ fn quadratic_element_is_exact_timoshenko_beam() {
     for (s, l) in [(section(), 3.0), (BeamSection::collagen(), 5.0), (BeamSection::collagen(), 0.3)] {
         let (e, p, t) = straight_x(Interpolation::Quadratic, l);
         assert!(e.offset(0).angle() == 0.0 && (e.reference_length() - l).abs() < 1e-14 * l);
-        let (_, k) = tangent(&e, &s, &p, &t);
-        let kee = k.view((0, 0), (12, 12));
-        let kem = k.view((0, 12), (12, 6));
-        let kmm = k.view((12, 12), (6, 6)).into_owned();
-        let cond = kee - kem * kmm.try_inverse().unwrap() * kem.transpose();
+        let mut out = ElementOutput::new(18);
+        e.evaluate(&s, &p, &t, &mut out, true);
+        let (mut rc, mut kc) = (crate::beam::condense::EndVector::zeros(), crate::beam::condense::EndMatrix::zeros());
+        crate::beam::Condensation::new(&out, &mut rc, &mut kc).unwrap();
+        assert_eq!(rc.amax(), 0.0);
+        let cond = DMatrix::from_column_slice(12, 12, kc.as_slice());
         let exact = timoshenko(&s, l);
         let err = (&cond - &exact).amax() / exact.amax();
         assert!(err < 1e-10, "L = {l}: relative error {err:e}\n{cond}\n{exact}");

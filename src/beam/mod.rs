@@ -4,10 +4,12 @@
 //!
 //! Units: µm, pN; energies pN·µm; rotations rad.
 
+pub mod condense;
 pub(crate) mod dual;
 pub mod element;
 pub mod section;
 
+pub use condense::Condensation;
 pub use element::{BeamElement, ElementOutput, Interpolation};
 pub use section::BeamSection;
 
