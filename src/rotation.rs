@@ -60,6 +60,9 @@ pub trait Real:
     fn atan2(self, x: Self) -> Self;
     /// Multiplication by a constant, cheaper than by a `cst` for dual numbers.
     fn scale(self, k: f64) -> Self;
+    /// f(self) for a scalar function with value `f = f(self.re())` and slope `df = f′(self.re())`
+    /// (the chain rule; for `f64` just `f`).
+    fn lift(self, f: f64, df: f64) -> Self;
 }
 
 impl Real for f64 {
@@ -90,6 +93,10 @@ impl Real for f64 {
     #[inline]
     fn scale(self, k: f64) -> Self {
         self * k
+    }
+    #[inline]
+    fn lift(self, f: f64, _df: f64) -> Self {
+        f
     }
 }
 
@@ -194,14 +201,17 @@ pub(crate) fn vscale<T: Real>(v: &Vector3<T>, k: f64) -> Vector3<T> {
     Vector3::new(v.x.scale(k), v.y.scale(k), v.z.scale(k))
 }
 
-/// Horner evaluation of Σ coeffs[k]·t^k.
+/// Σ coeffs[k]·t^k by Horner's rule, value and slope in f64, then lifted (one chain-rule
+/// step instead of a dual product per term).
 #[inline]
 fn series<T: Real>(t: T, coeffs: &[f64]) -> T {
-    let mut acc = T::cst(coeffs[coeffs.len() - 1]);
+    let x = t.re();
+    let (mut p, mut dp) = (coeffs[coeffs.len() - 1], 0.0);
     for &c in coeffs[..coeffs.len() - 1].iter().rev() {
-        acc = acc * t + T::cst(c);
+        dp = dp * x + p;
+        p = p * x + c;
     }
-    acc
+    t.lift(p, dp)
 }
 
 /// Below this value of t = θ² the special functions are evaluated by their series.

@@ -149,6 +149,10 @@ impl<const N: usize> Real for Dual<N> {
     fn scale(self, k: f64) -> Self {
         self.chain(self.re * k, k)
     }
+    #[inline]
+    fn lift(self, f: f64, df: f64) -> Self {
+        self.chain(f, df)
+    }
 }
 
 #[cfg(test)]

@@ -339,3 +339,133 @@ fn rejects_degenerate_input() {
     let m: Matrix3<f64> = e.offset(0).to_rotation_matrix().into_inner();
     assert!((m - Matrix3::new(1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0)).norm() < 1e-15);
 }
+
+/// Tip position (µm), tip triad and Newton iterations per load step of a cantilever of
+/// `ne` elements along x, clamped at x = 0, under a spatial end moment about z (pN·µm)
+/// raised in `steps` equal steps (dense Newton with the consistent tangent).
+fn cantilever_end_moment(
+    interp: Interpolation,
+    ne: usize,
+    l: f64,
+    s: &BeamSection,
+    moment: f64,
+    steps: usize,
+) -> (Vector3<f64>, UnitQuaternion<f64>, Vec<usize>, Vec<(Vector3<f64>, Vector3<f64>)>) {
+    let per = interp.num_nodes() - 1; // node intervals per element
+    let nn = per * ne + 1;
+    let ref_x: Vec<_> = (0..nn).map(|k| Vector3::new(l * k as f64 / (nn - 1) as f64, 0.0, 0.0)).collect();
+    let conn: Vec<Vec<usize>> = (0..ne)
+        .map(|e| if per == 1 { vec![e, e + 1] } else { vec![2 * e, 2 * e + 2, 2 * e + 1] })
+        .collect();
+    let elems: Vec<_> = conn
+        .iter()
+        .map(|c| {
+            let p: Vec<_> = c.iter().map(|&i| ref_x[i]).collect();
+            BeamElement::new(interp, &p, &vec![UnitQuaternion::identity(); c.len()]).unwrap()
+        })
+        .collect();
+    let (mut x, mut r) = (ref_x.clone(), vec![UnitQuaternion::identity(); nn]);
+    let nd = 6 * nn;
+    let mut out = ElementOutput::default();
+    let mut iterations = Vec::new();
+    for step in 1..=steps {
+        let mut f_ext = DVector::zeros(nd);
+        f_ext[nd - 1] = moment * step as f64 / steps as f64;
+        let mut it = 0;
+        loop {
+            let mut k = DMatrix::zeros(nd, nd);
+            let mut res = -&f_ext;
+            for (e, c) in elems.iter().zip(&conn) {
+                let xe: Vec<_> = c.iter().map(|&i| x[i]).collect();
+                let re: Vec<_> = c.iter().map(|&i| r[i]).collect();
+                e.evaluate(s, &xe, &re, &mut out, true);
+                for (a, &ia) in c.iter().enumerate() {
+                    for i in 0..6 {
+                        res[6 * ia + i] += out.residual[6 * a + i];
+                        for (b, &ib) in c.iter().enumerate() {
+                            for j in 0..6 {
+                                k[(6 * ia + i, 6 * ib + j)] += out.tangent[(6 * a + i, 6 * b + j)];
+                            }
+                        }
+                    }
+                }
+            }
+            // clamp node 0
+            let free = 6..nd;
+            let rf = res.rows(6, nd - 6).into_owned();
+            if rf.amax() < 1e-10 * moment {
+                break;
+            }
+            assert!(it < 30, "Newton did not converge at step {step}: {}", rf.amax());
+            let kf = k.view((free.start, free.start), (nd - 6, nd - 6)).into_owned();
+            let d = kf.lu().solve(&(-rf)).unwrap();
+            for n in 1..nn {
+                x[n] += d.fixed_rows::<3>(6 * n - 6);
+                r[n] = rotate_spatial(&r[n], &d.fixed_rows::<3>(6 * n - 3).into_owned());
+            }
+            it += 1;
+        }
+        iterations.push(it);
+    }
+    let mut res = Vec::new();
+    for (e, c) in elems.iter().zip(&conn) {
+        let xe: Vec<_> = c.iter().map(|&i| x[i]).collect();
+        let re: Vec<_> = c.iter().map(|&i| r[i]).collect();
+        res.extend(e.stress_resultants(s, &xe, &re));
+    }
+    (x[nn - 1], r[nn - 1], iterations, res)
+}
+
+/// A cantilever under an end moment M rolls up into a circular arc of curvature M/EI (the
+/// exact Simo–Reissner solution, N = 0): M = 2πEI/L closes a full circle, tip back at the
+/// clamp with its triad turned by 2π; M = πEI/L gives a half circle, tip at (0, 2L/π, 0).
+/// The discrete solution has ψ linear, K = M/EI and Γ = 0 at the Gauss points, so the tip
+/// position is the Gauss quadrature of ∫ (cos κs, sin κs) ds: exact over a full period on a
+/// uniform mesh, convergent for the half circle.
+#[test]
+fn cantilever_end_moment_rolls_into_a_circle() {
+    let s = BeamSection::collagen();
+    let l = 5.0;
+    let m_full = 2.0 * std::f64::consts::PI * s.ei3 / l;
+    for (interp, ne) in [(Interpolation::Quadratic, 3), (Interpolation::Quadratic, 8), (Interpolation::Linear, 6)] {
+        let (tip, rot, its, res) = cantilever_end_moment(interp, ne, l, &s, m_full, 32);
+        // statics is exact: N = 0 and M₃ = M at every Gauss point
+        for (n, m) in &res {
+            assert!(n.norm() < 1e-8 * m_full && (m.z - m_full).abs() < 1e-8 * m_full && m.x.abs() < 1e-8 * m_full, "{n} {m}");
+        }
+        assert!(tip.norm() < 1e-12 * l, "{interp:?} {ne}: tip {tip}");
+        assert!(rot.angle() < 1e-12, "tip triad must have turned by 2π: {}", rot.angle());
+        // quadratic convergence: 5 iterations from the previous step (π/16 of tip rotation)
+        assert!(its.iter().all(|&i| i <= 6), "{its:?}");
+    }
+    let exact = Vector3::new(0.0, 2.0 * l / std::f64::consts::PI, 0.0);
+    for interp in BOTH {
+        let ne = if interp == Interpolation::Linear { [8, 16] } else { [2, 4] };
+        let kappa = 0.5 * m_full / s.ei3;
+        let rule: &[(f64, f64)] = if interp == Interpolation::Linear {
+            &[(0.0, 2.0)]
+        } else {
+            &[(-1.0 / 1.732_050_807_568_877_2, 1.0), (1.0 / 1.732_050_807_568_877_2, 1.0)]
+        };
+        let errs: Vec<f64> = ne
+            .iter()
+            .map(|&n| {
+                let tip = cantilever_end_moment(interp, n, l, &s, 0.5 * m_full, 16).0;
+                // the discrete solution's tip, by the Gauss quadrature of the exact arc
+                let h = l / n as f64;
+                let mut quad = Vector3::zeros();
+                for e in 0..n {
+                    for &(xi, w) in rule {
+                        let sg = (e as f64 + 0.5 * (1.0 + xi)) * h;
+                        quad += Vector3::new((kappa * sg).cos(), (kappa * sg).sin(), 0.0) * (0.5 * w * h);
+                    }
+                }
+                assert!((tip - quad).norm() < 1e-10 * l, "{interp:?} {n}: {tip} vs {quad}");
+                (tip - exact).norm() / l
+            })
+            .collect();
+        // second order in the element size, fourth for the quadratic element (2-point Gauss)
+        let order = if interp == Interpolation::Linear { 3.9 } else { 15.0 };
+        assert!(errs[1] < errs[0] / order && errs[1] < 2e-3, "{interp:?}: {errs:?}");
+    }
+}
