@@ -4,7 +4,8 @@
 //! `cargo run --release --example element_timing` — prints the median over 15 batches
 //! (µs per call, one thread). The machine may be shared: compare ratios within one run.
 
-use homeostat::beam::{BeamElement, BeamSection, ElementOutput, Interpolation};
+use homeostat::beam::condense::{EndMatrix, EndVector};
+use homeostat::beam::{BeamElement, BeamSection, Condensation, ElementOutput, Interpolation};
 use homeostat::rotation::exp_map;
 use nalgebra::{UnitQuaternion, Vector3};
 use std::hint::black_box;
@@ -45,5 +46,13 @@ fn main() {
             black_box(e.evaluate(&s, black_box(&x), black_box(&r), &mut out, true));
         }, 5_000);
         println!("{interp:?} ({} nodes): residual {res:.2} µs, residual + tangent {tan:.2} µs", e.num_nodes());
+        if interp == Interpolation::Quadratic {
+            e.evaluate(&s, &x, &r, &mut out, true);
+            let (mut rc, mut kc) = (EndVector::zeros(), EndMatrix::zeros());
+            let cond = median_us(|| {
+                black_box(Condensation::new(black_box(&out), &mut rc, &mut kc));
+            }, 20_000);
+            println!("  condensation of the middle node: {cond:.2} µs");
+        }
     }
 }

@@ -304,7 +304,8 @@ impl BeamElement {
 
     /// Energy (pN·µm, returned), internal force vector and, if `tangent`, the consistent
     /// tangent into `out` (see [`ElementOutput`]; DOF order in the module documentation).
-    /// No heap allocation once `out` has the right size.
+    /// No heap allocation once `out` has the right size; with `tangent = false`,
+    /// `out.tangent` is left untouched.
     ///
     /// Panics if the slices do not have [`Self::num_nodes`] entries (a programming error).
     pub fn evaluate(

@@ -343,6 +343,7 @@ fn rejects_degenerate_input() {
 /// Tip position (µm), tip triad and Newton iterations per load step of a cantilever of
 /// `ne` elements along x, clamped at x = 0, under a spatial end moment about z (pN·µm)
 /// raised in `steps` equal steps (dense Newton with the consistent tangent).
+#[allow(clippy::type_complexity)]
 fn cantilever_end_moment(
     interp: Interpolation,
     ne: usize,
