@@ -16,6 +16,7 @@
 //!   parallel assembly), [`linear_solver`] (sparse factorisations), [`newton`] (nonlinear
 //!   solver with line search and load-step cutting), [`structure`] (a beam structure with
 //!   supports and loads, used by the verification problems);
+//! - verification: [`verification`] (beam problems with independent references);
 //! - network: [`network`] (the collagen network: file format, generator).
 
 pub mod assembly;
@@ -25,3 +26,7 @@ pub mod network;
 pub mod newton;
 pub mod rotation;
 pub mod structure;
+pub mod verification;
+pub mod rve;
+pub mod homogenize;
+pub mod control;

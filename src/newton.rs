@@ -1,1 +1,492 @@
-//! (under construction)
+//! Newton–Raphson along a load (or time) path, with backtracking line search and automatic
+//! step cutting.
+//!
+//! A [`NonlinearProblem`] knows how to evaluate its residual r(X; λ) and tangent at a state X
+//! for a path parameter λ (a load factor, or the end time of a step), and how to apply an
+//! increment (for beams: x ← x + Δu, R ← exp(Δθ)·R). [`NewtonSolver::solve_path`] takes
+//! the state from λ₀ to λ₁ in steps; a step that does not converge is undone and retried at
+//! half its size, and the step grows again after easy successes. Failure is an error value
+//! carrying the last residual norm and the step reached, with the state left at the last
+//! converged point: never a panic, never NaN in the state.
+//!
+//! Norms: the Euclidean norm over all free unknowns, which mixes forces (pN) with moments
+//! (pN·µm) and displacements (µm) with rotations (rad). For fiber networks both pairs are of
+//! comparable size in these units; the relative tolerances make the criteria scale-free for
+//! the verification problems whose units differ.
+
+use std::time::Instant;
+
+use crate::assembly::BlockPattern;
+use crate::linear_solver::{LinearSolver, LinearSolverConfig, LinearSolverError};
+
+/// A nonlinear system r(X; λ) = 0 on a fixed sparsity pattern.
+pub trait NonlinearProblem {
+    /// Everything that changes during a solve (positions, triads, …). Cloning it must be
+    /// enough to undo a failed step.
+    type State: Clone;
+
+    /// The fixed sparsity pattern of the tangent.
+    fn pattern(&self) -> &BlockPattern;
+
+    /// Prepares the step λ₀ → λ₁ on `state`, before the first iteration: imposes the prescribed
+    /// values at λ₁ and, optionally, a predictor.
+    fn begin_step(&mut self, state: &mut Self::State, lambda0: f64, lambda1: f64);
+
+    /// Evaluates the residual at λ (constrained rows zero) into `residual` and, if requested,
+    /// the tangent values (constrained rows and columns replaced by the identity). Returns the
+    /// stored energy (pN·µm), informative only.
+    fn evaluate(
+        &mut self,
+        state: &Self::State,
+        lambda: f64,
+        residual: &mut [f64],
+        tangent: Option<&mut [f64]>,
+    ) -> Result<f64, ProblemError>;
+
+    /// Applies the increment `du` (one value per unknown) to `state`.
+    fn apply_increment(&self, state: &mut Self::State, du: &[f64]);
+}
+
+/// An error raised by a problem's evaluation (e.g. an element inverted beyond repair).
+#[derive(Debug, Clone, thiserror::Error, PartialEq)]
+#[error("{0}")]
+pub struct ProblemError(pub String);
+
+/// Settings of the Newton solver. Defaults follow MODEL.md §4 (absolute tolerances in
+/// µm–s–pN units) with relative tolerances for problems in other units.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NewtonConfig {
+    /// Converged when ‖r‖ ≤ max(`residual_abs`, `residual_rel`·‖r₀‖), r₀ the residual at the start
+    /// of the step (pN and pN·µm mixed).
+    pub residual_abs: f64,
+    /// See `residual_abs`.
+    pub residual_rel: f64,
+    /// …and ‖Δu‖ of the last iteration ≤ max(`increment_abs`, `increment_rel`·‖u_step‖), u_step the
+    /// accumulated increment of the step (µm and rad mixed).
+    pub increment_abs: f64,
+    /// See `increment_abs`.
+    pub increment_rel: f64,
+    /// Iterations per step before it is cut.
+    pub max_iterations: usize,
+    /// Backtracking line search on ‖r‖ (halving, at most `max_line_search` times).
+    pub line_search: bool,
+    /// Largest number of halvings in one line search.
+    pub max_line_search: usize,
+    /// Number of equal steps the path is first divided into.
+    pub initial_steps: usize,
+    /// Smallest step, as a fraction of the whole path, before giving up.
+    pub min_step_fraction: f64,
+    /// Growth factor of the step after two consecutive easy successes (capped at the initial step).
+    pub growth: f64,
+    /// A step whose residual grows beyond this factor of ‖r₀‖ is cut at once.
+    pub divergence_factor: f64,
+    /// Sparse linear solver settings.
+    pub linear_solver: LinearSolverConfig,
+    /// Keep a record of every iteration in the report.
+    pub log_iterations: bool,
+}
+
+impl Default for NewtonConfig {
+    fn default() -> Self {
+        Self {
+            residual_abs: 1e-8,
+            residual_rel: 1e-10,
+            increment_abs: 1e-10,
+            increment_rel: 1e-10,
+            max_iterations: 25,
+            line_search: true,
+            max_line_search: 8,
+            initial_steps: 1,
+            min_step_fraction: 1e-6,
+            growth: 1.5,
+            divergence_factor: 1e6,
+            linear_solver: LinearSolverConfig::default(),
+            log_iterations: true,
+        }
+    }
+}
+
+/// One Newton iteration, as logged.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct IterationRecord {
+    /// Path parameter of the step being solved.
+    pub lambda: f64,
+    /// Iteration number within the step (0 = residual at the predictor).
+    pub iteration: usize,
+    /// ‖r‖ before this iteration's solve.
+    pub residual_norm: f64,
+    /// ‖Δu‖ of this iteration's increment (after line search scaling).
+    pub increment_norm: f64,
+    /// Line-search factor used.
+    pub alpha: f64,
+}
+
+/// What a path solve did and what it cost.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct SolveReport {
+    /// Converged steps.
+    pub steps: usize,
+    /// Steps undone and retried smaller.
+    pub step_cuts: usize,
+    /// Newton iterations (linear solves), all steps including cut ones.
+    pub iterations: usize,
+    /// Residual evaluations spent in line searches.
+    pub line_search_evaluations: usize,
+    /// Residual norm at the end of the last converged step.
+    pub final_residual_norm: f64,
+    /// Energy at the end (pN·µm).
+    pub energy: f64,
+    /// Wall time in problem evaluations (assembly), s.
+    pub assembly_seconds: f64,
+    /// Wall time in numeric factorisations, s.
+    pub factor_seconds: f64,
+    /// Wall time in triangular solves, s.
+    pub solve_seconds: f64,
+    /// Per-iteration records (if `log_iterations`).
+    pub log: Vec<IterationRecord>,
+}
+
+/// Why a path solve failed. The state is left at the last converged point (`lambda_reached`).
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum NewtonError {
+    /// The step was cut down to the minimum and still did not converge.
+    #[error(
+        "Newton did not converge: reached λ = {lambda_reached:.6e} of [{lambda_start:.3e}, {lambda_end:.3e}], \
+         last step Δλ = {last_step:.3e}, last residual norm {last_residual:.3e} ({reason})"
+    )]
+    NotConverged {
+        /// Start of the path.
+        lambda_start: f64,
+        /// Requested end of the path.
+        lambda_end: f64,
+        /// Last converged λ.
+        lambda_reached: f64,
+        /// Size of the last attempted step.
+        last_step: f64,
+        /// Residual norm of the last iterate of the last attempt.
+        last_residual: f64,
+        /// Why the last attempt failed.
+        reason: String,
+        /// What the attempts did up to the failure.
+        report: Box<SolveReport>,
+    },
+    /// The tangent pattern could not be analysed.
+    #[error("linear solver setup failed: {0}")]
+    Setup(#[from] LinearSolverError),
+}
+
+/// The Newton solver, with its linear solver workspace (symbolic analysis and factor storage
+/// are kept across iterations, steps and calls while the pattern is the same).
+pub struct NewtonSolver {
+    /// Settings.
+    pub config: NewtonConfig,
+    linear: LinearSolver,
+    analysed_for: Option<(usize, usize)>,
+    residual: Vec<f64>,
+    trial_residual: Vec<f64>,
+    tangent: Vec<f64>,
+    increment: Vec<f64>,
+}
+
+enum StepOutcome {
+    Converged { residual_norm: f64, energy: f64 },
+    Failed { residual_norm: f64, reason: String },
+}
+
+impl NewtonSolver {
+    /// A solver with these settings.
+    pub fn new(config: NewtonConfig) -> Self {
+        let linear = LinearSolver::new(config.linear_solver.clone());
+        Self {
+            config,
+            linear,
+            analysed_for: None,
+            residual: Vec::new(),
+            trial_residual: Vec::new(),
+            tangent: Vec::new(),
+            increment: Vec::new(),
+        }
+    }
+
+    /// The linear solver (its counters, its last factorisation).
+    pub fn linear_solver(&mut self) -> &mut LinearSolver {
+        &mut self.linear
+    }
+
+    fn prepare<P: NonlinearProblem>(&mut self, problem: &P) -> Result<(), NewtonError> {
+        let pattern = problem.pattern();
+        let key = (pattern.num_dofs(), pattern.nnz());
+        if self.analysed_for != Some(key) {
+            self.linear.analyze(pattern.symbolic())?;
+            self.analysed_for = Some(key);
+        }
+        let (n, nnz) = key;
+        self.residual.resize(n, 0.0);
+        self.trial_residual.resize(n, 0.0);
+        self.increment.resize(n, 0.0);
+        self.tangent.resize(nnz, 0.0);
+        Ok(())
+    }
+
+    /// Forgets the symbolic analysis (call after the problem's topology changed in a way that
+    /// keeps the number of unknowns and entries but not the pattern).
+    pub fn invalidate_pattern(&mut self) {
+        self.analysed_for = None;
+    }
+
+    /// Takes `state` from λ = `lambda_start` to `lambda_end` (either direction).
+    pub fn solve_path<P: NonlinearProblem>(
+        &mut self,
+        problem: &mut P,
+        state: &mut P::State,
+        lambda_start: f64,
+        lambda_end: f64,
+    ) -> Result<SolveReport, NewtonError> {
+        self.prepare(problem)?;
+        let mut report = SolveReport::default();
+        let span = lambda_end - lambda_start;
+        if span == 0.0 {
+            let (norm, energy) = self.residual_only(problem, state, lambda_end, &mut report).map_err(|e| {
+                NewtonError::NotConverged {
+                    lambda_start,
+                    lambda_end,
+                    lambda_reached: lambda_start,
+                    last_step: 0.0,
+                    last_residual: f64::NAN,
+                    reason: e.0,
+                    report: Box::new(report.clone()),
+                }
+            })?;
+            report.final_residual_norm = norm;
+            report.energy = energy;
+            return Ok(report);
+        }
+        let max_step = span.abs() / self.config.initial_steps.max(1) as f64;
+        let min_step = span.abs() * self.config.min_step_fraction;
+        let mut step = max_step;
+        let mut lambda = lambda_start;
+        let mut easy_successes = 0;
+        let dir = span.signum();
+        while (lambda_end - lambda) * dir > 0.0 {
+            let remaining = (lambda_end - lambda).abs();
+            let this_step = if remaining <= step * (1.0 + 1e-12) { remaining } else { step };
+            let target = if this_step == remaining { lambda_end } else { lambda + dir * this_step };
+            let saved = state.clone();
+            let iterations_before = report.iterations;
+            match self.solve_step(problem, state, lambda, target, &mut report) {
+                StepOutcome::Converged { residual_norm, energy } => {
+                    report.steps += 1;
+                    report.final_residual_norm = residual_norm;
+                    report.energy = energy;
+                    lambda = target;
+                    let used = report.iterations - iterations_before;
+                    if used <= self.config.max_iterations / 3 {
+                        easy_successes += 1;
+                    } else {
+                        easy_successes = 0;
+                    }
+                    if easy_successes >= 2 && step < max_step {
+                        step = (step * self.config.growth).min(max_step);
+                        easy_successes = 0;
+                    }
+                }
+                StepOutcome::Failed { residual_norm, reason } => {
+                    *state = saved;
+                    report.step_cuts += 1;
+                    easy_successes = 0;
+                    step = this_step * 0.5;
+                    if step < min_step {
+                        return Err(NewtonError::NotConverged {
+                            lambda_start,
+                            lambda_end,
+                            lambda_reached: lambda,
+                            last_step: this_step,
+                            last_residual: residual_norm,
+                            reason,
+                            report: Box::new(report),
+                        });
+                    }
+                }
+            }
+        }
+        Ok(report)
+    }
+
+    fn residual_only<P: NonlinearProblem>(
+        &mut self,
+        problem: &mut P,
+        state: &P::State,
+        lambda: f64,
+        report: &mut SolveReport,
+    ) -> Result<(f64, f64), ProblemError> {
+        let t0 = Instant::now();
+        let energy = problem.evaluate(state, lambda, &mut self.residual, None)?;
+        report.assembly_seconds += t0.elapsed().as_secs_f64();
+        Ok((norm(&self.residual), energy))
+    }
+
+    fn solve_step<P: NonlinearProblem>(
+        &mut self,
+        problem: &mut P,
+        state: &mut P::State,
+        lambda0: f64,
+        lambda1: f64,
+        report: &mut SolveReport,
+    ) -> StepOutcome {
+        let cfg = self.config.clone();
+        problem.begin_step(state, lambda0, lambda1);
+        let mut step_increment_sq: f64 = 0.0;
+        let mut r0 = f64::NAN;
+        let mut last_increment = f64::INFINITY;
+        let mut last_alpha = 0.0;
+        let mut last_residual = f64::INFINITY;
+        let mut have_tangent_at_state = false;
+        let mut energy = 0.0;
+        for iteration in 0..=cfg.max_iterations {
+            if !have_tangent_at_state {
+                let t0 = Instant::now();
+                match problem.evaluate(state, lambda1, &mut self.residual, Some(&mut self.tangent)) {
+                    Ok(e) => energy = e,
+                    Err(e) => return StepOutcome::Failed { residual_norm: f64::NAN, reason: e.0 },
+                }
+                report.assembly_seconds += t0.elapsed().as_secs_f64();
+            }
+            let rn = norm(&self.residual);
+            if !rn.is_finite() {
+                return StepOutcome::Failed { residual_norm: rn, reason: "non-finite residual".into() };
+            }
+            if iteration == 0 {
+                r0 = rn;
+            }
+            let r_tol = cfg.residual_abs.max(cfg.residual_rel * r0);
+            let du_tol = cfg.increment_abs.max(cfg.increment_rel * step_increment_sq.sqrt());
+            // Converged: small residual and small last increment; or, at round-off, a last
+            // full Newton increment far below its tolerance while the residual no longer falls
+            // (the residual floor of stiff problems lies above an absolute tolerance).
+            let at_round_off = last_alpha == 1.0 && last_increment <= 1e-3 * du_tol && rn >= 0.5 * last_residual;
+            if (rn <= r_tol && (last_increment <= du_tol || rn == 0.0)) || at_round_off {
+                return StepOutcome::Converged { residual_norm: rn, energy };
+            }
+            last_residual = rn;
+            if rn > cfg.divergence_factor * r0.max(cfg.residual_abs) {
+                return StepOutcome::Failed { residual_norm: rn, reason: format!("residual diverged to {rn:.3e}") };
+            }
+            if iteration == cfg.max_iterations {
+                return StepOutcome::Failed {
+                    residual_norm: rn,
+                    reason: format!("no convergence in {} iterations", cfg.max_iterations),
+                };
+            }
+            // Newton direction.
+            let t0 = Instant::now();
+            let pattern = problem.pattern();
+            if let Err(e) = self.linear.factor(pattern.matrix(&self.tangent)) {
+                report.factor_seconds += t0.elapsed().as_secs_f64();
+                return StepOutcome::Failed { residual_norm: rn, reason: e.to_string() };
+            }
+            report.factor_seconds += t0.elapsed().as_secs_f64();
+            let t0 = Instant::now();
+            for (d, r) in self.increment.iter_mut().zip(&self.residual) {
+                *d = -r;
+            }
+            let solved = self.linear.solve_in_place(&mut self.increment);
+            report.solve_seconds += t0.elapsed().as_secs_f64();
+            if let Err(e) = solved {
+                return StepOutcome::Failed { residual_norm: rn, reason: e.to_string() };
+            }
+            report.iterations += 1;
+            let dn = norm(&self.increment);
+            if !dn.is_finite() {
+                return StepOutcome::Failed { residual_norm: rn, reason: "non-finite Newton increment".into() };
+            }
+            // Line search: full step first (evaluated with the tangent, as the next iterate
+            // needs it), halvings with residual only.
+            let base = state.clone();
+            problem.apply_increment(state, &self.increment);
+            let t0 = Instant::now();
+            let full = problem.evaluate(state, lambda1, &mut self.trial_residual, Some(&mut self.tangent));
+            report.assembly_seconds += t0.elapsed().as_secs_f64();
+            let mut alpha = 1.0;
+            let mut accepted_full = true;
+            let full_norm = match &full {
+                Ok(_) => norm(&self.trial_residual),
+                Err(_) => f64::INFINITY,
+            };
+            if cfg.line_search && !(full_norm.is_finite() && (full_norm < rn || rn <= r_tol * 10.0)) {
+                accepted_full = false;
+                let mut found = false;
+                for _ in 0..cfg.max_line_search {
+                    alpha *= 0.5;
+                    *state = base.clone();
+                    let scaled: Vec<f64> = self.increment.iter().map(|d| alpha * d).collect();
+                    problem.apply_increment(state, &scaled);
+                    let t0 = Instant::now();
+                    let trial = problem.evaluate(state, lambda1, &mut self.trial_residual, None);
+                    report.assembly_seconds += t0.elapsed().as_secs_f64();
+                    report.line_search_evaluations += 1;
+                    if let Ok(_) = trial {
+                        let tn = norm(&self.trial_residual);
+                        if tn.is_finite() && tn < (1.0 - 1e-4 * alpha) * rn {
+                            found = true;
+                            break;
+                        }
+                    }
+                }
+                if !found {
+                    // No decrease along the Newton direction: take the full step anyway if it is
+                    // finite (Newton may need to climb), otherwise give up on this step.
+                    if full_norm.is_finite() {
+                        *state = base;
+                        problem.apply_increment(state, &self.increment);
+                        alpha = 1.0;
+                        accepted_full = true;
+                        let t0 = Instant::now();
+                        let _ = problem.evaluate(state, lambda1, &mut self.trial_residual, Some(&mut self.tangent));
+                        report.assembly_seconds += t0.elapsed().as_secs_f64();
+                    } else {
+                        *state = base;
+                        return StepOutcome::Failed {
+                            residual_norm: rn,
+                            reason: "line search found no finite, decreasing iterate".into(),
+                        };
+                    }
+                }
+            } else if full.is_err() || !full_norm.is_finite() {
+                *state = base;
+                return StepOutcome::Failed {
+                    residual_norm: rn,
+                    reason: match full {
+                        Err(e) => e.0,
+                        Ok(_) => "non-finite residual after the Newton step".into(),
+                    },
+                };
+            }
+            if let Ok(e) = full {
+                if accepted_full {
+                    energy = e;
+                }
+            }
+            last_increment = alpha * dn;
+            last_alpha = alpha;
+            step_increment_sq += last_increment * last_increment;
+            if cfg.log_iterations {
+                report.log.push(IterationRecord {
+                    lambda: lambda1,
+                    iteration,
+                    residual_norm: rn,
+                    increment_norm: last_increment,
+                    alpha,
+                });
+            }
+            std::mem::swap(&mut self.residual, &mut self.trial_residual);
+            have_tangent_at_state = accepted_full;
+        }
+        unreachable!("the loop returns at iteration == max_iterations")
+    }
+}
+
+/// Euclidean norm.
+pub fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}

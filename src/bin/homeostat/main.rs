@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 mod generate;
+// TEMP mod stress;
 
 /// Homeostat: periodic RVE of collagen fibers and cells.
 #[derive(Parser)]
@@ -16,11 +17,19 @@ struct Cli {
 enum Command {
     /// Generate a periodic collagen network (paper §2.1, Appendix A1).
     Generate(generate::Args),
+    // TEMP/// Quasi-static homogenised stress (and tangent) of a network at a deformation gradient.
+    // TEMP Stress(stress::Args),
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() {
     let cli = Cli::parse();
-    match cli.command {
+    let result = match cli.command {
         Command::Generate(args) => generate::run(args),
+        // TEMP Command::Stress(args) => stress::run(args),
+    };
+    if let Err(e) = result {
+        // One line on stderr, the causes chained.
+        eprintln!("homeostat: {e:#}");
+        std::process::exit(1);
     }
 }

@@ -1,0 +1,66 @@
+//! Cost of the periodic RVE at network scale: time per Newton iteration (assembly,
+//! factorisation, solve) and per consistent tangent, against network size, with the measured
+//! scaling exponent.
+//!
+//! `cargo run --release --example rve_bench -- [--nodes 5000,20000,74000] [--network FILE]`
+//!
+//! Networks: random periodic networks of the given node counts at the paper's density
+//! (74 000 nodes in a 245 µm cube at 1.5 mg/ml, same node density for the other sizes), each
+//! node joined to its 3 nearest neighbours (mean valency ≈ 3.6), or a generated network file.
+
+use std::time::Instant;
+
+use nalgebra::{Matrix3, Vector3};
+
+use homeostat::beam::BeamSection;
+use homeostat::control::RveSolver;
+use homeostat::newton::NewtonConfig;
+use homeostat::rve::{self, Discretisation, Dynamics, Rve};
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let mut sizes = vec![5000usize, 20000, 74000];
+    if let Some(i) = args.iter().position(|a| a == "--nodes") {
+        sizes = args[i + 1].split(',').map(|s| s.parse()).collect::<Result<_, _>>()?;
+    }
+    let density = 74000.0 / 245f64.powi(3);
+    println!("| nodes | fibers | DOFs | assembly (s) | factor (s) | solve (s) | Newton its | s / iteration | tangent (s) |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    let mut points = Vec::new();
+    for &n in &sizes {
+        let edge = (n as f64 / density).cbrt();
+        let g = rve::random_geometry(n, Vector3::new(edge, edge, edge), 3, 42);
+        let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Dynamics::Overdamped { viscosity: 6.9e-4 })?;
+        let dofs = rve.block_pattern().num_dofs();
+        let mut s = RveSolver::new(rve, NewtonConfig { log_iterations: false, ..NewtonConfig::default() });
+        let mut f = Matrix3::identity();
+        f[(2, 2)] = 1.001;
+        let t0 = Instant::now();
+        let report = s.advance(&f, 1.0, 1.0)?;
+        let wall = t0.elapsed().as_secs_f64();
+        let r = &report.newton;
+        let per_iteration = wall / r.iterations.max(1) as f64;
+        let mut tangent_times = Vec::new();
+        for _ in 0..1 {
+            let t = Instant::now();
+            s.tangent()?;
+            tangent_times.push(t.elapsed().as_secs_f64());
+        }
+        let tt = median(tangent_times);
+        println!(
+            "| {n} | {} | {dofs} | {:.3} | {:.3} | {:.3} | {} | {:.3} | {:.3} |",
+            g.fibers.len(), r.assembly_seconds, r.factor_seconds, r.solve_seconds, r.iterations, per_iteration, tt
+        );
+        points.push((dofs as f64, per_iteration));
+    }
+    if points.len() >= 2 {
+        let (a, b) = (points[0], points[points.len() - 1]);
+        println!("\nscaling exponent of time per iteration vs DOFs: {:.2}", (b.1 / a.1).ln() / (b.0 / a.0).ln());
+    }
+    Ok(())
+}

@@ -1,0 +1,303 @@
+//! Loading the RVE: quasi-static deformation to a target F, overdamped time advance, and mixed
+//! stress/strain control. [`RveSolver`] owns the RVE, its state and the Newton workspace; every
+//! operation is transactional: when it fails, the state is the one before the call.
+
+use nalgebra::{DMatrix, DVector, Matrix3, SMatrix};
+
+use crate::homogenize::cauchy_stress;
+use crate::newton::{NewtonConfig, NewtonError, NewtonSolver, ProblemError, SolveReport};
+use crate::rve::{check_deformation_gradient, Dynamics, Rve, RveError, RveState};
+
+/// Errors of loading operations. The solver's state is unchanged when one is returned.
+#[derive(Debug, thiserror::Error)]
+pub enum ControlError {
+    /// Bad input (F, durations, masks).
+    #[error(transparent)]
+    Rve(#[from] RveError),
+    /// Newton failed.
+    #[error(transparent)]
+    Newton(#[from] NewtonError),
+    /// An evaluation failed.
+    #[error(transparent)]
+    Problem(#[from] ProblemError),
+    /// Mixed control did not converge.
+    #[error("mixed control did not converge in {iterations} iterations: stress residual {residual:.3e} Pa")]
+    MixedControl {
+        /// Iterations spent.
+        iterations: usize,
+        /// Last norm of the controlled stress components minus their targets (Pa).
+        residual: f64,
+    },
+}
+
+/// Which components of P are prescribed (the rest of F is prescribed).
+pub type StressMask = [[bool; 3]; 3];
+
+/// Mixed-control settings.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MixedControlConfig {
+    /// Converged when the controlled stress components are within this of their targets (Pa)…
+    pub stress_abs: f64,
+    /// …or within this fraction of the largest |P| component.
+    pub stress_rel: f64,
+    /// Outer (F-update) iterations per step.
+    pub max_iterations: usize,
+}
+
+impl Default for MixedControlConfig {
+    fn default() -> Self {
+        Self { stress_abs: 1e-9, stress_rel: 1e-8, max_iterations: 30 }
+    }
+}
+
+/// What a loading call did.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct LoadReport {
+    /// Newton statistics summed over all solves of the call.
+    pub newton: SolveReport,
+    /// Outer iterations of mixed control (0 without it).
+    pub mixed_iterations: usize,
+    /// Whether a quasi-static solve needed the pseudo-transient continuation.
+    pub pseudo_transient: bool,
+}
+
+impl LoadReport {
+    fn absorb(&mut self, r: &SolveReport) {
+        let n = &mut self.newton;
+        n.steps += r.steps;
+        n.step_cuts += r.step_cuts;
+        n.iterations += r.iterations;
+        n.line_search_evaluations += r.line_search_evaluations;
+        n.final_residual_norm = r.final_residual_norm;
+        n.energy = r.energy;
+        n.assembly_seconds += r.assembly_seconds;
+        n.factor_seconds += r.factor_seconds;
+        n.solve_seconds += r.solve_seconds;
+        n.log.extend(r.log.iter().cloned());
+    }
+}
+
+/// The RVE with its state and solver workspace.
+pub struct RveSolver {
+    /// The RVE (geometry, elements, mode).
+    pub rve: Rve,
+    /// Current converged state.
+    pub state: RveState,
+    /// In quasi-static mode, continue past limit points by pseudo-transient relaxation when
+    /// load-step cutting fails (default on).
+    pub pseudo_transient_fallback: bool,
+    newton: NewtonSolver,
+    /// Last converged state of a failed path solve.
+    partial: Option<RveState>,
+}
+
+impl RveSolver {
+    /// Starts at the stress-free reference state.
+    pub fn new(rve: Rve, config: NewtonConfig) -> Self {
+        let state = rve.reference_state();
+        Self { rve, state, pseudo_transient_fallback: true, newton: NewtonSolver::new(config), partial: None }
+    }
+
+    /// Newton settings.
+    pub fn newton_config(&mut self) -> &mut NewtonConfig {
+        &mut self.newton.config
+    }
+
+    fn solve_from(&mut self, start: &RveState, f_end: &Matrix3<f64>, duration: f64, pieces: usize) -> Result<(RveState, SolveReport), ControlError> {
+        check_deformation_gradient(f_end)?;
+        self.rve.set_path(start.f, *f_end, duration)?;
+        let mut state = start.clone();
+        let saved_steps = self.newton.config.initial_steps;
+        self.newton.config.initial_steps = pieces.max(1);
+        let result = self.newton.solve_path(&mut self.rve, &mut state, 0.0, 1.0);
+        self.newton.config.initial_steps = saved_steps;
+        match result {
+            Ok(report) => Ok((state, report)),
+            Err(e) => {
+                self.partial = Some(state);
+                Err(e.into())
+            }
+        }
+    }
+
+    /// Quasi-static continuation past a limit point (a snap-through of part of the network,
+    /// where static equilibrium branches end and load-step cutting cannot pass): from the last
+    /// converged state the network is relaxed in pseudo-time with the drag of water
+    /// (η = 6.9e-4 Pa·s), F ramped to its target over 1 s, then left to settle for
+    /// 1 + 10 + 100 s, and the static problem is solved from there. The result is a static
+    /// equilibrium at the target F (on the branch the dynamics selects).
+    fn pseudo_transient(&mut self, f_end: &Matrix3<f64>, report: &mut LoadReport) -> Result<RveState, ControlError> {
+        let Some(partial) = self.partial.take() else {
+            return Err(RveError::Invalid("no partial state to continue from".into()).into());
+        };
+        let saved = self.rve.dynamics;
+        self.rve.dynamics = Dynamics::Overdamped { viscosity: 6.9e-4 };
+        let result = (|| -> Result<RveState, ControlError> {
+            let (mut state, r) = self.solve_from(&partial, f_end, 1.0, 20)?;
+            report.absorb(&r);
+            for settle in [1.0, 10.0, 100.0] {
+                let (next, r) = self.solve_from(&state, f_end, settle, 1)?;
+                report.absorb(&r);
+                state = next;
+            }
+            Ok(state)
+        })();
+        self.rve.dynamics = saved;
+        let relaxed = result?;
+        let (state, r) = self.solve_from(&relaxed, f_end, 0.0, 1)?;
+        report.absorb(&r);
+        report.pseudo_transient = true;
+        Ok(state)
+    }
+
+    /// Quasi-static: takes the state to F = `f` in `steps` equal load steps (cut automatically
+    /// when needed). In overdamped mode use [`Self::advance`].
+    pub fn deform_to(&mut self, f: &Matrix3<f64>, steps: usize) -> Result<LoadReport, ControlError> {
+        if !matches!(self.rve.dynamics, Dynamics::QuasiStatic) {
+            return Err(RveError::Invalid("deform_to is quasi-static; this RVE is overdamped (use advance)".into()).into());
+        }
+        let start = self.state.clone();
+        let mut out = LoadReport::default();
+        match self.solve_from(&start, f, 0.0, steps) {
+            Ok((state, report)) => {
+                self.state = state;
+                out.absorb(&report);
+            }
+            Err(ControlError::Newton(NewtonError::NotConverged { report, .. })) if self.pseudo_transient_fallback => {
+                out.absorb(&report);
+                let state = self.pseudo_transient(f, &mut out)?;
+                self.state = state;
+            }
+            Err(e) => return Err(e),
+        }
+        Ok(out)
+    }
+
+    /// Overdamped: advances by `duration` (s) in internal time steps of at most `dt` (s), with
+    /// F ramped linearly from its current value to `f_end` over the interval. In quasi-static
+    /// mode this is [`Self::deform_to`] with one load step per internal step, and time advances.
+    pub fn advance(&mut self, f_end: &Matrix3<f64>, duration: f64, dt: f64) -> Result<LoadReport, ControlError> {
+        check_deformation_gradient(f_end)?;
+        if !(duration.is_finite() && duration > 0.0 && dt.is_finite() && dt > 0.0) {
+            return Err(RveError::Invalid(format!("duration ({duration}) and time step ({dt}) must be positive")).into());
+        }
+        let steps = (duration / dt - 1e-9).ceil().max(1.0) as usize;
+        let start = self.state.clone();
+        let (mut state, report) = self.solve_from(&start, f_end, duration, steps)?;
+        if matches!(self.rve.dynamics, Dynamics::QuasiStatic) {
+            state.time = start.time + duration;
+        }
+        self.state = state;
+        let mut out = LoadReport::default();
+        out.absorb(&report);
+        Ok(out)
+    }
+
+    /// Homogenised first Piola–Kirchhoff stress at the current state (Pa).
+    pub fn stress(&self) -> Result<Matrix3<f64>, ControlError> {
+        Ok(self.rve.stress(&self.state)?)
+    }
+
+    /// Cauchy stress at the current state (Pa).
+    pub fn cauchy(&self) -> Result<Matrix3<f64>, ControlError> {
+        Ok(cauchy_stress(&self.stress()?, &self.state.f))
+    }
+
+    /// Strain energy of the network at the current state (pN·µm).
+    pub fn energy(&self) -> Result<f64, ControlError> {
+        Ok(self.rve.energy(&self.state)?)
+    }
+
+    /// Consistent tangent dP/dF at the current state (Pa), row-major (iJ, kL).
+    pub fn tangent(&mut self) -> Result<SMatrix<f64, 9, 9>, ControlError> {
+        let state = self.state.clone();
+        Ok(self.rve.macroscopic_tangent(&state, self.newton.linear_solver())?)
+    }
+
+    /// Mixed control in `steps` load steps: the components of F not in `mask` go linearly to
+    /// those of `f_target`; the components of P in `mask` go linearly from their current values
+    /// to those of `p_target`, the matching F components being solved for with the consistent
+    /// tangent. E.g. uniaxial stress along z: F₃₃ prescribed, P₁₁ = P₂₂ = 0 and all shear P
+    /// components zero (mask everything but (3,3)). Works in both time modes: in overdamped
+    /// mode each load step is a time step of `duration/steps`.
+    pub fn deform_mixed(
+        &mut self,
+        f_target: &Matrix3<f64>,
+        p_target: &Matrix3<f64>,
+        mask: &StressMask,
+        steps: usize,
+        duration: f64,
+        config: &MixedControlConfig,
+    ) -> Result<LoadReport, ControlError> {
+        check_deformation_gradient(f_target)?;
+        let controlled: Vec<usize> = (0..9).filter(|&k| mask[k / 3][k % 3]).collect();
+        let overdamped = !matches!(self.rve.dynamics, Dynamics::QuasiStatic);
+        let steps = steps.max(1);
+        let initial = self.state.clone();
+        let p_initial = self.stress()?;
+        let mut report = LoadReport::default();
+        let mut f = self.state.f;
+        let f0 = self.state.f;
+        for s in 1..=steps {
+            let lambda = s as f64 / steps as f64;
+            let step_start = self.state.clone();
+            // Prescribed components of F move linearly; controlled ones start from the last value.
+            for k in 0..9 {
+                if !mask[k / 3][k % 3] {
+                    f[(k / 3, k % 3)] = f0[(k / 3, k % 3)] + lambda * (f_target[(k / 3, k % 3)] - f0[(k / 3, k % 3)]);
+                }
+            }
+            let p_goal = p_initial + (p_target - p_initial) * lambda;
+            let mut converged = false;
+            let mut last_residual = f64::INFINITY;
+            for it in 0..config.max_iterations {
+                let dt = if overdamped { duration / steps as f64 } else { 0.0 };
+                let (state, r) = match self.solve_from(&step_start, &f, dt, 1) {
+                    Ok(v) => v,
+                    Err(e) => {
+                        self.state = initial;
+                        return Err(e);
+                    }
+                };
+                report.absorb(&r);
+                self.state = state;
+                let p = self.stress()?;
+                let scale = p.amax();
+                let res: Vec<f64> = controlled.iter().map(|&k| p[(k / 3, k % 3)] - p_goal[(k / 3, k % 3)]).collect();
+                last_residual = res.iter().map(|v| v * v).sum::<f64>().sqrt();
+                if controlled.is_empty() || last_residual <= config.stress_abs.max(config.stress_rel * scale) {
+                    converged = true;
+                    report.mixed_iterations += it;
+                    break;
+                }
+                let a = match self.tangent() {
+                    Ok(a) => a,
+                    Err(e) => {
+                        self.state = initial;
+                        return Err(e);
+                    }
+                };
+                let m = controlled.len();
+                let auu = DMatrix::from_fn(m, m, |i, j| a[(controlled[i], controlled[j])]);
+                let rhs = DVector::from_iterator(m, res.iter().map(|v| -v));
+                let Some(df) = auu.lu().solve(&rhs) else {
+                    self.state = initial;
+                    return Err(ControlError::MixedControl { iterations: it + 1, residual: last_residual });
+                };
+                for (i, &k) in controlled.iter().enumerate() {
+                    f[(k / 3, k % 3)] += df[i];
+                }
+                if check_deformation_gradient(&f).is_err() {
+                    self.state = initial;
+                    return Err(ControlError::MixedControl { iterations: it + 1, residual: last_residual });
+                }
+            }
+            if !converged {
+                self.state = initial;
+                return Err(ControlError::MixedControl { iterations: config.max_iterations, residual: last_residual });
+            }
+        }
+        Ok(report)
+    }
+}

@@ -1,0 +1,700 @@
+//! The periodic representative volume element (MODEL.md §3–4, paper §2.5 and Appendix A2).
+//!
+//! A reference box [0, L₁)×[0, L₂)×[0, L₃) holds the network nodes; each fiber runs from node
+//! a to the periodic image of node b, and is discretised into beam elements whose interior
+//! nodes are unknowns of their own. An element end that refers to a node across a periodic face
+//! stores the integer image shift n ∈ Z³; under the macroscopic deformation gradient F the image
+//! sits at x_b + F·(L∘n), with the same triad as node b. This is "stretch or shear the RVE as a
+//! whole" for any multiaxial F at large strains: the fluctuation w = x − F·X is periodic.
+//!
+//! The unknowns are the nodal positions and triads at a given F. Two time modes:
+//! - quasi-static: r_int(x; F) = 0; the three rigid translations are removed by holding the
+//!   translation of node 0 (P does not depend on it);
+//! - overdamped (MODEL.md §4): C·(w − w_n)/Δt + r_int = 0, backward Euler, with the drag
+//!   of a cylinder in a viscous fluid (per unit length ζ∥ = 2πη, ζ⊥ = 4πη, about the axis
+//!   4πηr²) acting on the non-affine velocity ẇ: the background fluid is taken to deform
+//!   affinely with the box, so an affine deformation costs no drag. The drag tensors are
+//!   lumped to the nodes and frozen at the start of each step (fiber axes of the converged
+//!   state), so the step's residual and tangent are exact for that choice.
+
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+
+use crate::assembly::{self, BlockPattern, LocalContribution, DOFS_PER_NODE};
+use crate::beam::{BeamElement, BeamError, BeamSection, ElementOutput, Interpolation};
+use crate::newton::{NonlinearProblem, ProblemError};
+use crate::rotation;
+use crate::structure::{element_order, BeamState};
+
+/// Periodic network geometry: the box and the fibers between nodes (what a network file holds).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RveGeometry {
+    /// Box edge lengths L₁, L₂, L₃ (µm).
+    pub box_lengths: Vector3<f64>,
+    /// Network node positions in the reference box (µm).
+    pub nodes: Vec<Vector3<f64>>,
+    /// Fibers: node a, node b, image shift of b.
+    pub fibers: Vec<(usize, usize, [i32; 3])>,
+}
+
+impl RveGeometry {
+    /// The geometry of a network file (its box, nodes and fibers).
+    #[cfg(any())] // TEMP until the network module lands
+    pub fn from_network(network: &crate::network::Network) -> Self {
+        Self {
+            box_lengths: Vector3::from(network.box_size),
+            nodes: network.nodes.iter().map(|x| Vector3::from(*x)).collect(),
+            fibers: network.fibers.iter().map(|f| (f.a, f.b, f.shift)).collect(),
+        }
+    }
+}
+
+/// How the fibers are discretised: the accuracy knob of the beam mechanics.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Discretisation {
+    /// Element type.
+    pub interpolation: Interpolation,
+    /// Elements per fiber (≥ 1).
+    pub elements_per_fiber: usize,
+}
+
+impl Default for Discretisation {
+    /// One quadratic element per fiber: exact for the clamped–clamped S-mode that dominates
+    /// networks (see `docs/BENCHMARKS.md`, beam verification).
+    fn default() -> Self {
+        Self { interpolation: Interpolation::Quadratic, elements_per_fiber: 1 }
+    }
+}
+
+/// Time treatment of the RVE (MODEL.md §4).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub enum Dynamics {
+    /// Static equilibrium at every F; node 0's translation is held.
+    QuasiStatic,
+    /// Overdamped motion in a fluid of this viscosity (Pa·s = pN·s/µm²), backward Euler.
+    Overdamped {
+        /// Fluid viscosity η, Pa·s (water at 37 °C: 6.9e-4).
+        viscosity: f64,
+    },
+}
+
+/// Errors while building an RVE or imposing a deformation.
+#[derive(Debug, thiserror::Error)]
+pub enum RveError {
+    /// A fiber refers to a node that does not exist.
+    #[error("fiber {fiber} refers to node {node}, but there are {num_nodes} nodes")]
+    NodeOutOfRange {
+        /// Fiber index.
+        fiber: usize,
+        /// Offending node.
+        node: usize,
+        /// Number of nodes.
+        num_nodes: usize,
+    },
+    /// A beam element could not be built.
+    #[error("fiber {fiber}: {source}")]
+    Element {
+        /// Fiber index.
+        fiber: usize,
+        /// Cause.
+        source: BeamError,
+    },
+    /// A bad parameter.
+    #[error("{0}")]
+    Invalid(String),
+    /// The deformation gradient is not admissible.
+    #[error("inadmissible deformation gradient: {0}")]
+    BadDeformation(String),
+    /// Pattern construction failed.
+    #[error(transparent)]
+    Assembly(#[from] assembly::AssemblyError),
+}
+
+/// Polar decomposition F = R·U of a deformation gradient with det F > 0: R a rotation, U
+/// symmetric positive definite (from the SVD F = W Σ Vᵀ: R = W Vᵀ, U = V Σ Vᵀ).
+pub fn polar_decomposition(f: &Matrix3<f64>) -> (Matrix3<f64>, Matrix3<f64>) {
+    let svd = f.svd(true, true);
+    let (w, vt) = (svd.u.unwrap_or_else(Matrix3::identity), svd.v_t.unwrap_or_else(Matrix3::identity));
+    let r = w * vt;
+    let u = vt.transpose() * Matrix3::from_diagonal(&svd.singular_values) * vt;
+    (r, 0.5 * (u + u.transpose()))
+}
+
+/// Checks that F is a finite deformation gradient with det F > 0.
+pub fn check_deformation_gradient(f: &Matrix3<f64>) -> Result<(), RveError> {
+    if let Some((k, v)) = f.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(RveError::BadDeformation(format!(
+            "entry F[{},{}] = {v} is not finite",
+            k % 3 + 1,
+            k / 3 + 1
+        )));
+    }
+    let det = f.determinant();
+    if !(det > 0.0) {
+        return Err(RveError::BadDeformation(format!("det F = {det:.6e} ≤ 0")));
+    }
+    Ok(())
+}
+
+/// One element of the RVE: its nodes in the element's order and the image shift of each.
+#[derive(Clone, Debug)]
+pub struct RveElement {
+    /// Node indices (element order).
+    pub nodes: Vec<usize>,
+    /// Image shift of each node, in box lengths.
+    pub shifts: Vec<[i32; 3]>,
+    /// Beam element with reference data.
+    pub beam: BeamElement,
+    /// The fiber it discretises.
+    pub fiber: usize,
+    /// Reference length (µm), for drag lumping.
+    pub length: f64,
+}
+
+impl RveElement {
+    pub(crate) fn has_image(&self) -> bool {
+        self.shifts.iter().any(|s| *s != [0, 0, 0])
+    }
+}
+
+/// The state of the RVE: nodal positions and triads, the deformation gradient they are in
+/// equilibrium with, and the time.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RveState {
+    /// Positions and triads of all nodes (network nodes first, then fiber-interior nodes).
+    pub nodes: BeamState,
+    /// Macroscopic deformation gradient F.
+    pub f: Matrix3<f64>,
+    /// Time (s).
+    pub time: f64,
+}
+
+/// Start of the current step (the problem's memory between `begin_step` and the iterations).
+#[derive(Clone, Debug, Default)]
+pub(crate) struct StepStart {
+    pub(crate) positions: Vec<Vector3<f64>>,
+    pub(crate) triads: Vec<UnitQuaternion<f64>>,
+    pub(crate) f: Matrix3<f64>,
+    pub(crate) dt: f64,
+    pub(crate) translational_drag: Vec<Matrix3<f64>>,
+    pub(crate) rotational_drag: Vec<Matrix3<f64>>,
+}
+
+/// The periodic RVE as a nonlinear problem: path parameter λ ∈ [0, 1] runs the deformation
+/// gradient from `f_start` to `f_end` (set with [`Rve::set_path`]) and, in overdamped mode,
+/// the time over `duration`.
+pub struct Rve {
+    /// Box edge lengths (µm).
+    pub box_lengths: Vector3<f64>,
+    /// Cross-section of the fibers.
+    pub section: BeamSection,
+    /// Discretisation used.
+    pub discretisation: Discretisation,
+    /// Time treatment.
+    pub dynamics: Dynamics,
+    /// Reference positions X of all nodes (interior nodes may lie outside the box).
+    pub reference_positions: Vec<Vector3<f64>>,
+    /// Number of network nodes (they come first).
+    pub num_network_nodes: usize,
+    /// Elements.
+    pub elements: Vec<RveElement>,
+    pub(crate) pattern: BlockPattern,
+    pub(crate) f_start: Matrix3<f64>,
+    pub(crate) f_end: Matrix3<f64>,
+    pub(crate) duration: f64,
+    pub(crate) step: StepStart,
+}
+
+impl Rve {
+    /// Builds the RVE from a periodic geometry.
+    pub fn new(
+        geometry: &RveGeometry,
+        section: BeamSection,
+        discretisation: Discretisation,
+        dynamics: Dynamics,
+    ) -> Result<Self, RveError> {
+        let l = geometry.box_lengths;
+        if !(l.iter().all(|v| v.is_finite() && *v > 0.0)) {
+            return Err(RveError::Invalid(format!("box lengths must be finite and positive, got {l:?}")));
+        }
+        if discretisation.elements_per_fiber == 0 {
+            return Err(RveError::Invalid("elements per fiber must be at least 1".into()));
+        }
+        if let Dynamics::Overdamped { viscosity } = dynamics {
+            if !(viscosity.is_finite() && viscosity > 0.0) {
+                return Err(RveError::Invalid(format!("viscosity must be finite and positive, got {viscosity}")));
+            }
+        }
+        let nn = geometry.nodes.len();
+        let mut reference_positions = geometry.nodes.clone();
+        let per = discretisation.interpolation.num_nodes() - 1;
+        let sub = discretisation.elements_per_fiber * per;
+        let mut elements = Vec::with_capacity(geometry.fibers.len() * discretisation.elements_per_fiber);
+        let identity = UnitQuaternion::identity();
+        for (fi, &(a, b, shift)) in geometry.fibers.iter().enumerate() {
+            for &node in &[a, b] {
+                if node >= nn {
+                    return Err(RveError::NodeOutOfRange { fiber: fi, node, num_nodes: nn });
+                }
+            }
+            let xa = geometry.nodes[a];
+            let offset = Vector3::new(shift[0] as f64 * l.x, shift[1] as f64 * l.y, shift[2] as f64 * l.z);
+            let xb = geometry.nodes[b] + offset;
+            // Nodes along the fiber with their shifts: a, interior (unshifted, positions
+            // unwrapped from a), image of b.
+            let mut along = Vec::with_capacity(sub + 1);
+            along.push((a, [0, 0, 0]));
+            for k in 1..sub {
+                reference_positions.push(xa + (xb - xa) * (k as f64 / sub as f64));
+                along.push((reference_positions.len() - 1, [0, 0, 0]));
+            }
+            along.push((b, shift));
+            for e in 0..discretisation.elements_per_fiber {
+                let chunk = &along[e * per..=(e + 1) * per];
+                let ids: Vec<usize> = (0..chunk.len()).collect();
+                let order = element_order(discretisation.interpolation, &ids);
+                let nodes: Vec<usize> = order.iter().map(|&k| chunk[k].0).collect();
+                let shifts: Vec<[i32; 3]> = order.iter().map(|&k| chunk[k].1).collect();
+                let pos: Vec<Vector3<f64>> = order
+                    .iter()
+                    .map(|&k| {
+                        let (node, s) = chunk[k];
+                        reference_positions[node] + Vector3::new(s[0] as f64 * l.x, s[1] as f64 * l.y, s[2] as f64 * l.z)
+                    })
+                    .collect();
+                let tri = vec![identity; nodes.len()];
+                let beam = BeamElement::new(discretisation.interpolation, &pos, &tri)
+                    .map_err(|source| RveError::Element { fiber: fi, source })?;
+                let length = (pos[0] - pos[pos.len() - 1]).norm().max((pos[0] - pos[1]).norm());
+                elements.push(RveElement { nodes, shifts, beam, fiber: fi, length });
+            }
+        }
+        let pattern = BlockPattern::new(reference_positions.len(), elements.iter().map(|e| e.nodes.clone()).collect())?;
+        Ok(Self {
+            box_lengths: l,
+            section,
+            discretisation,
+            dynamics,
+            reference_positions,
+            num_network_nodes: nn,
+            elements,
+            pattern,
+            f_start: Matrix3::identity(),
+            f_end: Matrix3::identity(),
+            duration: 0.0,
+            step: StepStart::default(),
+        })
+    }
+
+    /// Reference volume V₀ = L₁L₂L₃ (µm³).
+    pub fn volume(&self) -> f64 {
+        self.box_lengths.x * self.box_lengths.y * self.box_lengths.z
+    }
+
+    /// Number of nodes (network and fiber-interior).
+    pub fn num_nodes(&self) -> usize {
+        self.reference_positions.len()
+    }
+
+    /// The stress-free reference state (F = I, t = 0).
+    pub fn reference_state(&self) -> RveState {
+        RveState {
+            nodes: BeamState {
+                positions: self.reference_positions.clone(),
+                triads: vec![UnitQuaternion::identity(); self.num_nodes()],
+            },
+            f: Matrix3::identity(),
+            time: 0.0,
+        }
+    }
+
+    /// The tangent's sparsity pattern.
+    pub fn block_pattern(&self) -> &BlockPattern {
+        &self.pattern
+    }
+
+    /// Sets the path of the next solve: F from `f_start` to `f_end` linearly in λ, over
+    /// `duration` seconds (ignored in quasi-static mode).
+    pub fn set_path(&mut self, f_start: Matrix3<f64>, f_end: Matrix3<f64>, duration: f64) -> Result<(), RveError> {
+        check_deformation_gradient(&f_end)?;
+        check_deformation_gradient(&f_start)?;
+        if matches!(self.dynamics, Dynamics::Overdamped { .. }) && !(duration.is_finite() && duration > 0.0) {
+            return Err(RveError::Invalid(format!("overdamped step needs a positive duration, got {duration}")));
+        }
+        self.f_start = f_start;
+        self.f_end = f_end;
+        self.duration = duration;
+        Ok(())
+    }
+
+    /// F along the path: rotation interpolated along the geodesic, stretch linearly
+    /// (F = R·U, polar decomposition), so det F > 0 all the way even for large rotations,
+    /// where the straight line between F₀ and F₁ may pass through singular F.
+    pub fn f_at(&self, lambda: f64) -> Matrix3<f64> {
+        if lambda == 0.0 {
+            return self.f_start;
+        }
+        if lambda == 1.0 {
+            return self.f_end;
+        }
+        let (r0, u0) = polar_decomposition(&self.f_start);
+        let (r1, u1) = polar_decomposition(&self.f_end);
+        // Robust to R slightly off orthogonal (round-off of the SVD).
+        let rel = UnitQuaternion::from_matrix(&(r1 * r0.transpose()));
+        let r = rotation::exp_map(&(rotation::log_map(&rel) * lambda)).to_rotation_matrix().into_inner() * r0;
+        r * (u0 * (1.0 - lambda) + u1 * lambda)
+    }
+
+    fn image_offset(&self, f: &Matrix3<f64>, s: &[i32; 3]) -> Vector3<f64> {
+        f * Vector3::new(s[0] as f64 * self.box_lengths.x, s[1] as f64 * self.box_lengths.y, s[2] as f64 * self.box_lengths.z)
+    }
+
+    /// Reference image vector L∘n (µm).
+    pub(crate) fn lattice(&self, s: &[i32; 3]) -> Vector3<f64> {
+        Vector3::new(s[0] as f64 * self.box_lengths.x, s[1] as f64 * self.box_lengths.y, s[2] as f64 * self.box_lengths.z)
+    }
+
+    /// Positions and triads of an element's nodes at `state` (images placed by F).
+    pub(crate) fn gather(&self, el: &RveElement, state: &RveState, x: &mut [Vector3<f64>; 3], r: &mut [UnitQuaternion<f64>; 3]) {
+        for (k, (&node, s)) in el.nodes.iter().zip(&el.shifts).enumerate() {
+            x[k] = state.nodes.positions[node] + self.image_offset(&state.f, s);
+            r[k] = state.nodes.triads[node];
+        }
+    }
+
+    /// Evaluates one element into a local contribution.
+    pub(crate) fn eval_element(
+        &self,
+        scratch: &mut ElementOutput,
+        e: usize,
+        state: &RveState,
+        out: &mut LocalContribution,
+        want: bool,
+    ) -> Result<(), ProblemError> {
+        let el = &self.elements[e];
+        let n = el.nodes.len();
+        let mut x = [Vector3::zeros(); 3];
+        let mut r = [UnitQuaternion::identity(); 3];
+        self.gather(el, state, &mut x, &mut r);
+        let energy = el.beam.evaluate(&self.section, &x[..n], &r[..n], scratch, want);
+        if !energy.is_finite() {
+            return Err(ProblemError(format!("element {e} (fiber {}): non-finite energy", el.fiber)));
+        }
+        out.num_nodes = n;
+        out.energy = energy;
+        let m = DOFS_PER_NODE * n;
+        out.residual[..m].copy_from_slice(&scratch.residual.as_slice()[..m]);
+        if want {
+            out.tangent[..m * m].copy_from_slice(&scratch.tangent.as_slice()[..m * m]);
+        }
+        Ok(())
+    }
+
+    /// Internal forces (and tangent) of all elements; returns the strain energy (pN·µm).
+    pub fn assemble_internal(
+        &self,
+        state: &RveState,
+        residual: &mut [f64],
+        tangent: Option<&mut [f64]>,
+    ) -> Result<f64, ProblemError> {
+        assembly::assemble_with(
+            &self.pattern,
+            ElementOutput::default,
+            |scratch, e, out, want| self.eval_element(scratch, e, state, out, want),
+            residual,
+            tangent,
+        )
+    }
+
+    /// Strain energy of the network (pN·µm).
+    pub fn energy(&self, state: &RveState) -> Result<f64, ProblemError> {
+        let mut r = vec![0.0; self.pattern.num_dofs()];
+        self.assemble_internal(state, &mut r, None)
+    }
+
+    /// Homogenised first Piola–Kirchhoff stress P = (1/V₀) Σ_images f_img ⊗ (L∘n) (Pa), from
+    /// the internal forces of the elements that reach across the periodic faces.
+    pub fn stress(&self, state: &RveState) -> Result<Matrix3<f64>, ProblemError> {
+        let mut p = Matrix3::zeros();
+        let mut scratch = ElementOutput::default();
+        let mut out = LocalContribution::new_empty();
+        for (e, el) in self.elements.iter().enumerate() {
+            if !el.has_image() {
+                continue;
+            }
+            self.eval_element(&mut scratch, e, state, &mut out, false)?;
+            for (k, s) in el.shifts.iter().enumerate() {
+                if *s == [0, 0, 0] {
+                    continue;
+                }
+                let f = Vector3::new(out.residual[6 * k], out.residual[6 * k + 1], out.residual[6 * k + 2]);
+                p += f * self.lattice(s).transpose();
+            }
+        }
+        Ok(p / self.volume())
+    }
+
+    /// Whether node-0 translations are held (quasi-static mode).
+    fn holds_translation(&self) -> bool {
+        matches!(self.dynamics, Dynamics::QuasiStatic)
+    }
+
+    /// Lumped drag tensors at `state` (fiber axes of that state): translational (pN·s/µm) and
+    /// rotational (pN·µm·s) per node.
+    fn drag_tensors(&self, state: &RveState, viscosity: f64) -> (Vec<Matrix3<f64>>, Vec<Matrix3<f64>>) {
+        use std::f64::consts::PI;
+        let n = self.num_nodes();
+        let mut ct = vec![Matrix3::zeros(); n];
+        let mut cr = vec![Matrix3::zeros(); n];
+        let radius = 0.5 * self.section_diameter();
+        let (z_par, z_perp, z_rot) = (2.0 * PI * viscosity, 4.0 * PI * viscosity, 4.0 * PI * viscosity * radius * radius);
+        let weights: &[f64] = match self.discretisation.interpolation {
+            Interpolation::Linear => &[0.5, 0.5],
+            Interpolation::Quadratic => &QUADRATIC_LUMPING,
+        };
+        for el in &self.elements {
+            let mut x = [Vector3::zeros(); 3];
+            let mut r = [UnitQuaternion::identity(); 3];
+            self.gather(el, state, &mut x, &mut r);
+            let m = el.nodes.len();
+            let axis = element_axis(&x[..m], self.discretisation.interpolation);
+            let t = axis.try_normalize(1e-300).unwrap_or_else(Vector3::x);
+            let ttt = t * t.transpose();
+            let trans = Matrix3::identity() * z_perp + ttt * (z_par - z_perp);
+            let rot = ttt * z_rot;
+            let len = axis.norm();
+            for (k, &node) in el.nodes.iter().enumerate() {
+                let w = weights[k] * len;
+                ct[node] += trans * w;
+                cr[node] += rot * w;
+            }
+        }
+        (ct, cr)
+    }
+
+    /// Fiber diameter implied by the section (from EA and EI: I/A = D²/16).
+    fn section_diameter(&self) -> f64 {
+        4.0 * (self.section.ei2 / self.section.ea).sqrt()
+    }
+}
+
+/// Lumping weights of a quadratic element in the element's node order (Simpson's rule).
+const QUADRATIC_LUMPING: [f64; 3] = quadratic_lumping();
+
+const fn quadratic_lumping() -> [f64; 3] {
+    // Element order puts the middle node where `element_order` says; Simpson weights are
+    // 1/6 at the ends and 4/6 in the middle.
+    let mut w = [1.0 / 6.0; 3];
+    w[crate::structure::QUADRATIC_MIDDLE] = 4.0 / 6.0;
+    w
+}
+
+/// Chord vector of an element from its first to its last node along the fiber.
+fn element_axis(x: &[Vector3<f64>], interpolation: Interpolation) -> Vector3<f64> {
+    match interpolation {
+        Interpolation::Linear => x[1] - x[0],
+        Interpolation::Quadratic => {
+            let ends: Vec<usize> = (0..3).filter(|&k| k != crate::structure::QUADRATIC_MIDDLE).collect();
+            x[ends[1]] - x[ends[0]]
+        }
+    }
+}
+
+impl NonlinearProblem for Rve {
+    type State = RveState;
+
+    fn pattern(&self) -> &BlockPattern {
+        &self.pattern
+    }
+
+    fn begin_step(&mut self, state: &mut RveState, lambda0: f64, lambda1: f64) {
+        let f0 = self.f_at(lambda0);
+        let f1 = self.f_at(lambda1);
+        // Affine predictor: keep the fluctuation w = x − F·X.
+        let df = f1 - f0;
+        for (x, xr) in state.nodes.positions.iter_mut().zip(&self.reference_positions) {
+            *x += df * xr;
+        }
+        self.step.positions.clone_from(&state.nodes.positions);
+        self.step.triads.clone_from(&state.nodes.triads);
+        self.step.f = f1;
+        state.f = f1;
+        self.step.dt = (lambda1 - lambda0) * self.duration;
+        if let Dynamics::Overdamped { viscosity } = self.dynamics {
+            let (ct, cr) = self.drag_tensors(state, viscosity);
+            self.step.translational_drag = ct;
+            self.step.rotational_drag = cr;
+            state.time += self.step.dt;
+        }
+    }
+
+    fn evaluate(
+        &mut self,
+        state: &RveState,
+        _lambda: f64,
+        residual: &mut [f64],
+        mut tangent: Option<&mut [f64]>,
+    ) -> Result<f64, ProblemError> {
+        let energy = self.assemble_internal(state, residual, tangent.as_deref_mut())?;
+        if matches!(self.dynamics, Dynamics::Overdamped { .. }) && self.step.dt > 0.0 {
+            let inv_dt = 1.0 / self.step.dt;
+            for node in 0..self.num_nodes() {
+                // Positions at step start already include the affine predictor, so
+                // x − x_start is the non-affine displacement of the step.
+                let dx = state.nodes.positions[node] - self.step.positions[node];
+                let ft = self.step.translational_drag[node] * dx * inv_dt;
+                let dtheta = rotation::log_map(&(state.nodes.triads[node] * self.step.triads[node].inverse()));
+                let fr = self.step.rotational_drag[node] * dtheta * inv_dt;
+                for d in 0..3 {
+                    residual[node * 6 + d] += ft[d];
+                    residual[node * 6 + 3 + d] += fr[d];
+                }
+                if let Some(t) = tangent.as_deref_mut() {
+                    let kt = self.step.translational_drag[node] * inv_dt;
+                    let kr = self.step.rotational_drag[node] * rotation::dexp_left_inv(&dtheta) * inv_dt;
+                    let mut block = [0.0; 36];
+                    for b in 0..3 {
+                        for a in 0..3 {
+                            block[b * 6 + a] = kt[(a, b)];
+                            block[(b + 3) * 6 + a + 3] = kr[(a, b)];
+                        }
+                    }
+                    self.pattern.add_block(t, node, node, &block);
+                }
+            }
+        }
+        if self.holds_translation() {
+            for d in 0..3 {
+                residual[d] = 0.0;
+                if let Some(t) = tangent.as_deref_mut() {
+                    self.pattern.constrain_dof(t, d);
+                }
+            }
+        }
+        Ok(energy)
+    }
+
+    fn apply_increment(&self, state: &mut RveState, du: &[f64]) {
+        for (node, d) in du.chunks_exact(DOFS_PER_NODE).enumerate() {
+            state.nodes.positions[node] += Vector3::new(d[0], d[1], d[2]);
+            state.nodes.triads[node] =
+                rotation::rotate_spatial(&state.nodes.triads[node], &Vector3::new(d[3], d[4], d[5]));
+        }
+    }
+}
+
+/// A random periodic network for tests and benchmarks (not the paper's generator, see
+/// [`crate::network`]): `num_nodes` uniform random nodes in the box, each joined to its
+/// `neighbours` nearest periodic neighbours (duplicates merged), so every node has valency ≥
+/// `neighbours`. Neighbour search on a periodic cell grid: O(N).
+pub fn random_geometry(num_nodes: usize, box_lengths: Vector3<f64>, neighbours: usize, seed: u64) -> RveGeometry {
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let nodes: Vec<Vector3<f64>> = (0..num_nodes)
+        .map(|_| {
+            Vector3::new(
+                rng.random::<f64>() * box_lengths.x,
+                rng.random::<f64>() * box_lengths.y,
+                rng.random::<f64>() * box_lengths.z,
+            )
+        })
+        .collect();
+    let spacing = (box_lengths.x * box_lengths.y * box_lengths.z / num_nodes.max(1) as f64).cbrt();
+    let cells = box_lengths.map(|l| ((l / (1.5 * spacing)).floor() as usize).max(1));
+    let cell_of = |x: &Vector3<f64>| -> [usize; 3] {
+        let mut c = [0; 3];
+        for d in 0..3 {
+            c[d] = ((x[d] / box_lengths[d] * cells[d] as f64) as usize).min(cells[d] - 1);
+        }
+        c
+    };
+    let mut grid: Vec<Vec<usize>> = vec![Vec::new(); cells.x * cells.y * cells.z];
+    let index = |c: [usize; 3]| (c[2] * cells.y + c[1]) * cells.x + c[0];
+    for (i, x) in nodes.iter().enumerate() {
+        grid[index(cell_of(x))].push(i);
+    }
+    let mut fibers = std::collections::BTreeSet::new();
+    for (i, x) in nodes.iter().enumerate() {
+        let c = cell_of(x);
+        let mut candidates: Vec<(f64, usize, [i32; 3])> = Vec::new();
+        let mut reach = 1i64;
+        loop {
+            candidates.clear();
+            let mut seen = std::collections::HashSet::new();
+            for dz in -reach..=reach {
+                for dy in -reach..=reach {
+                    for dx in -reach..=reach {
+                        let d = [dx, dy, dz];
+                        let mut cc = [0usize; 3];
+                        for k in 0..3 {
+                            cc[k] = (c[k] as i64 + d[k]).rem_euclid(cells[k] as i64) as usize;
+                        }
+                        if !seen.insert(cc) {
+                            continue;
+                        }
+                        for &j in &grid[index(cc)] {
+                            // Nearest periodic image of j from i.
+                            let mut shift = [0i32; 3];
+                            let mut v = nodes[j] - x;
+                            for k in 0..3 {
+                                let s = -(v[k] / box_lengths[k]).round();
+                                shift[k] = s as i32;
+                                v[k] += s * box_lengths[k];
+                            }
+                            if j != i {
+                                candidates.push((v.norm(), j, shift));
+                            }
+                        }
+                    }
+                }
+            }
+            let enough = candidates.len() >= neighbours;
+            let max_reach = cells.iter().map(|&n| (n as i64 + 1) / 2).max().unwrap_or(1);
+            if enough || reach >= max_reach {
+                break;
+            }
+            reach += 1;
+        }
+        candidates.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        for &(_, j, shift) in candidates.iter().take(neighbours) {
+            let key = if i < j { (i, j, shift) } else { (j, i, [-shift[0], -shift[1], -shift[2]]) };
+            fibers.insert(key);
+        }
+    }
+    RveGeometry { box_lengths, nodes, fibers: fibers.into_iter().collect() }
+}
+
+/// A simple cubic lattice of `cells`³ nodes with spacing `spacing` (µm), fibers along the
+/// three axes to the next node (periodic): the reference geometry of the lattice tests.
+pub fn cubic_lattice(cells: usize, spacing: f64) -> RveGeometry {
+    let n = cells;
+    let l = spacing * n as f64;
+    let id = |i: usize, j: usize, k: usize| (k * n + j) * n + i;
+    let mut nodes = Vec::with_capacity(n * n * n);
+    for k in 0..n {
+        for j in 0..n {
+            for i in 0..n {
+                nodes.push(Vector3::new((i as f64 + 0.5) * spacing, (j as f64 + 0.5) * spacing, (k as f64 + 0.5) * spacing));
+            }
+        }
+    }
+    let mut fibers = Vec::new();
+    for k in 0..n {
+        for j in 0..n {
+            for i in 0..n {
+                let a = id(i, j, k);
+                let next = [(i + 1, j, k), (i, j + 1, k), (i, j, k + 1)];
+                for (d, &(ii, jj, kk)) in next.iter().enumerate() {
+                    let mut shift = [0i32; 3];
+                    let idx = [ii, jj, kk];
+                    let mut wrapped = idx;
+                    if idx[d] == n {
+                        wrapped[d] = 0;
+                        shift[d] = 1;
+                    }
+                    fibers.push((a, id(wrapped[0], wrapped[1], wrapped[2]), shift));
+                }
+            }
+        }
+    }
+    RveGeometry { box_lengths: Vector3::new(l, l, l), nodes, fibers }
+}

@@ -1,0 +1,154 @@
+//! Hard cases that must stay numerically stable: each reaches a finite, physically sensible
+//! stress with no NaN (using step cutting where needed).
+
+use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
+
+use homeostat::beam::BeamSection;
+use homeostat::control::RveSolver;
+use homeostat::newton::NewtonConfig;
+use homeostat::rve::{self, Discretisation, Dynamics, Rve, RveGeometry};
+
+fn solver(geometry: &RveGeometry, dynamics: Dynamics) -> RveSolver {
+    let rve = Rve::new(geometry, BeamSection::collagen(), Discretisation::default(), dynamics).unwrap();
+    RveSolver::new(rve, NewtonConfig { log_iterations: false, ..NewtonConfig::default() })
+}
+
+fn network() -> RveGeometry {
+    rve::random_geometry(40, Vector3::new(15.0, 15.0, 15.0), 3, 11)
+}
+
+fn finite(m: &Matrix3<f64>) -> bool {
+    m.iter().all(|v| v.is_finite())
+}
+
+fn state_finite(s: &RveSolver) -> bool {
+    s.state.nodes.positions.iter().all(|x| x.iter().all(|v| v.is_finite()))
+        && s.state.nodes.triads.iter().all(|q| q.coords.iter().all(|v| v.is_finite()))
+}
+
+#[test]
+fn simple_shear_50_percent() {
+    let mut s = solver(&network(), Dynamics::QuasiStatic);
+    let f = Matrix3::new(1.0, 0.0, 0.5, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0);
+    s.deform_to(&f, 10).unwrap();
+    let p = s.stress().unwrap();
+    assert!(finite(&p) && state_finite(&s));
+    assert!(p[(0, 2)] > 0.0, "shear stress must follow the shear: {p}");
+    let sigma = s.cauchy().unwrap();
+    assert!((sigma - sigma.transpose()).amax() < 1e-6 * sigma.amax(), "{sigma}");
+}
+
+#[test]
+fn uniaxial_compression_30_percent_past_buckling() {
+    let mut s = solver(&network(), Dynamics::QuasiStatic);
+    let mut p_prev = 0.0;
+    for k in 1..=6 {
+        let mut f = Matrix3::identity();
+        f[(2, 2)] = 1.0 - 0.05 * k as f64;
+        s.deform_to(&f, 2).unwrap();
+        let p = s.stress().unwrap();
+        assert!(finite(&p) && state_finite(&s));
+        assert!(p[(2, 2)] < 0.0, "compression must give negative P33 at step {k}: {p}");
+        p_prev = p[(2, 2)];
+    }
+    assert!(p_prev < 0.0);
+}
+
+#[test]
+fn uniaxial_stretch_100_percent() {
+    let mut s = solver(&network(), Dynamics::QuasiStatic);
+    let mut f = Matrix3::identity();
+    f[(2, 2)] = 2.0;
+    s.deform_to(&f, 10).unwrap();
+    let p = s.stress().unwrap();
+    assert!(finite(&p) && state_finite(&s));
+    assert!(p[(2, 2)] > 0.0 && p[(2, 2)] > p[(0, 0)].abs(), "{p}");
+}
+
+#[test]
+fn rotation_of_170_degrees_composed_with_stretch() {
+    let g = network();
+    let u = Matrix3::new(1.1, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.95);
+    let mut s0 = solver(&g, Dynamics::QuasiStatic);
+    s0.deform_to(&u, 2).unwrap();
+    let pu = s0.stress().unwrap();
+    let axis = Unit::new_normalize(Vector3::new(0.3, -1.0, 0.4));
+    let q = Rotation3::from_axis_angle(&axis, 170f64.to_radians()).into_inner();
+    // Straight to Q·U in one request: the step cutting must find its way.
+    let mut s = solver(&g, Dynamics::QuasiStatic);
+    s.deform_to(&(q * u), 1).unwrap();
+    let p = s.stress().unwrap();
+    assert!(finite(&p) && state_finite(&s));
+    assert!((p - q * pu).amax() < 1e-7 * pu.amax(), "P(QU) = {p} vs Q P(U) = {}", q * pu);
+}
+
+#[test]
+fn floppy_chain_and_dangling_fiber_in_dynamic_mode() {
+    let mut g = network();
+    // A valency-2 chain: a new node between two existing nodes; and a dangling fiber.
+    let (a, b) = (0usize, 1usize);
+    let mid = g.nodes.len();
+    g.nodes.push((g.nodes[a] + g.nodes[b]) * 0.5 + Vector3::new(0.2, 0.1, 0.0));
+    g.fibers.push((a, mid, [0, 0, 0]));
+    g.fibers.push((mid, b, [0, 0, 0]));
+    let dangling = g.nodes.len();
+    g.nodes.push(g.nodes[2] + Vector3::new(1.5, 0.5, 0.25));
+    g.fibers.push((2, dangling, [0, 0, 0]));
+    let mut s = solver(&g, Dynamics::Overdamped { viscosity: 6.9e-4 });
+    let mut f = Matrix3::identity();
+    f[(0, 0)] = 1.1;
+    f[(0, 1)] = 0.1;
+    s.advance(&f, 1.0, 0.1).unwrap();
+    s.advance(&f, 1.0, 0.25).unwrap();
+    let p = s.stress().unwrap();
+    assert!(finite(&p) && state_finite(&s));
+    assert!(p[(0, 0)] > 0.0, "{p}");
+}
+
+#[test]
+fn fibers_crossing_two_and_three_periodic_faces() {
+    let l = 6.0;
+    let g = RveGeometry {
+        box_lengths: Vector3::new(l, l, l),
+        nodes: vec![Vector3::new(5.5, 5.5, 5.5), Vector3::new(0.5, 0.5, 3.0), Vector3::new(3.0, 3.0, 0.7)],
+        fibers: vec![
+            (0, 1, [1, 1, 0]),  // crosses the x and y faces
+            (0, 2, [1, 1, 1]),  // crosses three faces
+            (1, 2, [0, 0, 0]),
+            (1, 0, [0, 0, -1]),
+            (2, 0, [0, -1, 0]),
+            (1, 2, [-1, 0, 1]),
+        ],
+    };
+    let mut s = solver(&g, Dynamics::QuasiStatic);
+    let f = Matrix3::new(1.05, 0.1, 0.0, 0.0, 0.98, 0.05, 0.02, 0.0, 1.03);
+    s.deform_to(&f, 4).unwrap();
+    let p = s.stress().unwrap();
+    assert!(finite(&p) && state_finite(&s));
+    let sigma = s.cauchy().unwrap();
+    assert!((sigma - sigma.transpose()).amax() < 1e-7 * sigma.amax(), "{sigma}");
+}
+
+#[test]
+fn fibers_of_10_nm_next_to_fibers_of_50_um() {
+    let l = 50.0;
+    let g = RveGeometry {
+        box_lengths: Vector3::new(l, l, l),
+        nodes: vec![Vector3::new(10.0, 10.0, 10.0), Vector3::new(10.01, 10.0, 10.0), Vector3::new(30.0, 35.0, 20.0)],
+        fibers: vec![
+            (0, 1, [0, 0, 0]), // 0.01 µm
+            (0, 0, [1, 0, 0]), // 50 µm, to its own image
+            (1, 1, [0, 1, 0]),
+            (0, 0, [0, 0, 1]),
+            (1, 2, [0, 0, 0]),
+            (2, 0, [0, 0, 1]),
+            (2, 1, [1, 0, 0]),
+        ],
+    };
+    let mut s = solver(&g, Dynamics::QuasiStatic);
+    let f = Matrix3::new(1.2, 0.1, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.9);
+    s.deform_to(&f, 4).unwrap();
+    let p = s.stress().unwrap();
+    assert!(finite(&p) && state_finite(&s));
+    assert!(p[(0, 0)] > 0.0, "{p}");
+}
