@@ -1,1 +1,2085 @@
-//! (under construction)
+//! Sparse direct solvers for the global tangent system K·Δu = −R (a strategy, not a call).
+//!
+//! The tangent of a Simo–Reissner beam network has a structurally symmetric pattern of 6×6
+//! node blocks (3 displacement and 3 rotation-increment DOFs per node) but, away from
+//! equilibrium, non-symmetric values. The pattern is fixed for a topology, the values change
+//! every Newton iteration, so the work splits into
+//! 1. [`LinearSolver::analyze`], once per pattern: fill-reducing ordering of the node graph
+//!    (AMD or METIS nested dissection, expanded to DOFs), symbolic factorisation, allocation of
+//!    the factor storage and of the scratch memory;
+//! 2. [`LinearSolver::factor`], per iteration: numeric factorisation into the kept storage;
+//! 3. [`LinearSolver::solve_in_place`] / [`LinearSolver::solve_many`], per right-hand side.
+//!
+//! Three factorisations are offered ([`Factorization`]): LU with partial pivoting of the full
+//! matrix (solves the true Newton system), and LLᵀ or LDLᵀ of the symmetric part ½(K+Kᵀ)
+//! (cheaper, exact at equilibrium where the tangent is symmetric, a quasi-Newton direction
+//! elsewhere). LDLᵀ reports the inertia: by Sylvester's law the count of negative pivots equals
+//! the count of negative eigenvalues, which flags buckling.
+//!
+//! Failures are values ([`LinearSolverError`]): non-finite input, pattern changes, zero or tiny
+//! pivots, an estimated reciprocal condition number below a threshold (Hager–Higham 1-norm
+//! estimator, as LAPACK's `xGECON`), loss of positive definiteness, non-finite solutions. No
+//! path panics on user input and no NaN is returned silently.
+//!
+//! Parallelism goes through faer's [`Par`]; see the tests for what holds across thread counts.
+
+mod ordering;
+
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::linalg::cholesky::ldlt::factor::LdltRegularization;
+use faer::linalg::cholesky::llt::factor::LltRegularization;
+use faer::perm::PermRef;
+use faer::reborrow::{Reborrow, ReborrowMut};
+use faer::sparse::linalg::cholesky::{
+    factorize_symbolic_cholesky, supernodal::SupernodalLdltRef, supernodal::SupernodalLltRef,
+    CholeskySymbolicParams, LdltRef, LltRef, SymbolicCholesky, SymbolicCholeskyRaw,
+    SymmetricOrdering,
+};
+use faer::sparse::linalg::lu::{
+    factorize_symbolic_lu, supernodal as lu_sn, LuRef, LuSymbolicParams, NumericLu, SymbolicLu,
+};
+use faer::sparse::linalg::{qr, LuError, SymbolicSupernodalParams};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use faer::{Conj, MatMut, Par, Side};
+use std::time::Instant;
+
+/// Fill-reducing ordering of the unknowns, computed once in [`LinearSolver::analyze`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Ordering {
+    /// Approximate minimum degree (faer's AMD) on the node (block) graph, expanded to DOFs.
+    /// Used as the symmetric ordering for LLᵀ/LDLᵀ and as the column ordering for LU.
+    Amd,
+    /// Nested dissection (`METIS_NodeND`) on the node (block) graph, expanded to DOFs.
+    /// Used as the symmetric ordering for LLᵀ/LDLᵀ and as the column ordering for LU.
+    NestedDissection,
+    /// faer's native COLAMD column ordering of the LU factorisation (LU only).
+    Colamd,
+}
+
+/// Which matrix is factorised and how.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Factorization {
+    /// Supernodal LU with partial (row) pivoting of the full, non-symmetric matrix K.
+    Lu,
+    /// Supernodal LLᵀ of the symmetric part ½(K+Kᵀ); fails unless it is positive definite.
+    Cholesky,
+    /// Unpivoted LDLᵀ of ½(K+Kᵀ); reports the inertia (counts of positive, negative and zero
+    /// pivots). Unpivoted, so it may break down on indefinite matrices close to singular ones.
+    Ldlt,
+}
+
+/// Configuration of a [`LinearSolver`].
+#[derive(Debug, Clone, Copy)]
+pub struct LinearSolverConfig {
+    /// Factorisation kind.
+    pub factorization: Factorization,
+    /// Fill-reducing ordering.
+    pub ordering: Ordering,
+    /// DOFs per node (6 for the beam network: 3 displacements, 3 rotation increments); the
+    /// orderings work on the graph of these blocks. The matrix size must be a multiple of it.
+    pub block_size: usize,
+    /// Thread parallelism of the numeric factorisation (faer `Par::Seq` or `Par::rayon(n)`); the
+    /// factors, hence the solutions, are bitwise the same for any setting. Solves are sequential.
+    pub par: Par,
+    /// Relative pivot threshold (dimensionless): a pivot d_j of LLᵀ/LDLᵀ (d_j = L_jj² for LLᵀ)
+    /// with |d_j| ≤ `pivot_tolerance`·max_i |S_ij| counts as zero, S = ½(K+Kᵀ).
+    pub pivot_tolerance: f64,
+    /// Reject the factorisation as singular when the estimated reciprocal 1-norm condition
+    /// number 1/(‖A‖₁‖A⁻¹‖₁) is below this (dimensionless). `None` skips the estimate, which
+    /// costs a few solves. This is the only numerical-singularity test of LU, whose pivots
+    /// faer does not expose.
+    pub min_rcond: Option<f64>,
+}
+
+impl Default for LinearSolverConfig {
+    fn default() -> Self {
+        Self {
+            factorization: Factorization::Cholesky,
+            ordering: Ordering::NestedDissection,
+            block_size: 6,
+            par: Par::Seq,
+            pivot_tolerance: 1e-12,
+            min_rcond: Some(1e-12),
+        }
+    }
+}
+
+/// Why a matrix was declared singular.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SingularReason {
+    /// No nonzero pivot exists in the pattern (structural rank deficiency), from faer's LU.
+    Structural,
+    /// A pivot is exactly zero or, relative to its column of S, below the pivot tolerance.
+    /// `relative_pivot` = |d_j| / max_i |S_ij|.
+    ZeroPivot {
+        /// Pivot magnitude relative to the column scale (dimensionless).
+        relative_pivot: f64,
+    },
+    /// The estimated reciprocal 1-norm condition number is below `min_rcond`; the DOF named is
+    /// the largest entry of the estimator's approximate null vector.
+    IllConditioned {
+        /// Estimated reciprocal condition number 1/(‖A‖₁‖A⁻¹‖₁) (dimensionless; 0 if the
+        /// solve overflowed).
+        rcond: f64,
+    },
+}
+
+impl std::fmt::Display for SingularReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SingularReason::Structural => write!(f, "structurally singular (no pivot available)"),
+            SingularReason::ZeroPivot { relative_pivot } => {
+                write!(
+                    f,
+                    "zero pivot (|pivot| / column scale = {relative_pivot:.3e})"
+                )
+            }
+            SingularReason::IllConditioned { rcond } => {
+                write!(f, "estimated reciprocal condition number {rcond:.3e}")
+            }
+        }
+    }
+}
+
+/// Where a non-finite value was found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NonFiniteLocation {
+    /// An entry of the matrix handed to [`LinearSolver::factor`].
+    Matrix,
+    /// An entry of a right-hand side.
+    RightHandSide,
+    /// An entry of a computed solution (overflow in the triangular solves).
+    Solution,
+}
+
+/// Errors of the sparse linear solver.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LinearSolverError {
+    /// The matrix (or for LLᵀ/LDLᵀ its symmetric part) is numerically singular.
+    #[error("singular matrix near DOF {dof} (node {node}, local DOF {local}): {reason}")]
+    Singular {
+        /// Global DOF index of the offending pivot / null-vector entry.
+        dof: usize,
+        /// Node (block) index, `dof / block_size`.
+        node: usize,
+        /// DOF within the node, `dof % block_size`.
+        local: usize,
+        /// What was detected.
+        reason: SingularReason,
+    },
+    /// LLᵀ met a non-positive pivot: ½(K+Kᵀ) is indefinite (but not singular, which is
+    /// reported as [`LinearSolverError::Singular`]).
+    #[error(
+        "½(K+Kᵀ) is not positive definite: non-positive pivot at DOF {dof} (node {node}, local DOF \
+         {local}); LDLᵀ finds {negative_pivots} negative pivot(s)"
+    )]
+    NotPositiveDefinite {
+        /// Global DOF at which LLᵀ failed.
+        dof: usize,
+        /// Node (block) index.
+        node: usize,
+        /// DOF within the node.
+        local: usize,
+        /// Number of negative pivots of the LDLᵀ of ½(K+Kᵀ) = its number of negative eigenvalues.
+        negative_pivots: usize,
+    },
+    /// The matrix handed to [`LinearSolver::factor`] does not have the analysed pattern.
+    #[error("sparsity pattern differs from the analysed one: {reason}")]
+    PatternMismatch {
+        /// What differs.
+        reason: String,
+    },
+    /// [`LinearSolver::factor`] was called before [`LinearSolver::analyze`].
+    #[error("no pattern analysed: call analyze() before factor()")]
+    NotAnalyzed,
+    /// A solve was requested without a successful factorisation of the current values.
+    #[error("no valid factorisation: call factor() (successfully) before solving")]
+    NotFactored,
+    /// A NaN or infinity was found.
+    #[error("non-finite value {value} in {location:?} at row {row}, column {col}")]
+    NonFinite {
+        /// Which array.
+        location: NonFiniteLocation,
+        /// Row index.
+        row: usize,
+        /// Column index (right-hand-side column for rhs/solution).
+        col: usize,
+        /// The value found.
+        value: f64,
+    },
+    /// A right-hand side has the wrong number of rows.
+    #[error("right-hand side has {found} rows, the matrix has {expected}")]
+    DimensionMismatch {
+        /// Matrix dimension.
+        expected: usize,
+        /// Rows of the right-hand side.
+        found: usize,
+    },
+    /// The configuration or the pattern cannot be used.
+    #[error("invalid configuration: {reason}")]
+    InvalidConfig {
+        /// Explanation.
+        reason: String,
+    },
+    /// Allocation of the factor or scratch memory failed.
+    #[error("out of memory while allocating factor or scratch storage")]
+    OutOfMemory,
+    /// Any other failure reported by faer or METIS.
+    #[error("sparse backend failure: {reason}")]
+    Faer {
+        /// Backend message.
+        reason: String,
+    },
+}
+
+/// Cost counters of a [`LinearSolver`] (wall-clock seconds; counts).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct LinearSolverCounters {
+    /// Matrix dimension n (DOFs) of the analysed pattern.
+    pub dimension: usize,
+    /// Stored entries of the analysed pattern of K.
+    pub nnz_matrix: usize,
+    /// Entries of the factor(s): nnz(L) (lower triangle with diagonal) for LLᵀ/LDLᵀ; for LU the
+    /// George–Ng static bound nnz(L)+nnz(U) ≤ 2·nnz(R) − n, R the Cholesky factor of AᵀA under
+    /// the column ordering, which is the structure faer's supernodal LU allocates for.
+    pub nnz_factor: usize,
+    /// Calls of `analyze`.
+    pub analyze_count: usize,
+    /// Time in `analyze` (ordering + symbolic factorisation + allocation), s.
+    pub analyze_seconds: f64,
+    /// Successful numeric factorisations.
+    pub factor_count: usize,
+    /// Failed numeric factorisations (singular, indefinite, non-finite, ...).
+    pub factor_failures: usize,
+    /// Time in `factor`, including the value copy/symmetrisation and the condition estimate, s.
+    pub factor_seconds: f64,
+    /// Time of the condition estimates alone (included in `factor_seconds`), s.
+    pub condition_seconds: f64,
+    /// Right-hand-side columns solved.
+    pub solve_count: usize,
+    /// Time in the solves, s.
+    pub solve_seconds: f64,
+    /// Last reciprocal condition estimate 1/(‖A‖₁‖A⁻¹‖₁), if computed.
+    pub last_rcond: Option<f64>,
+}
+
+const NONE: usize = usize::MAX;
+
+/// Parallelism of the triangular solves; sequential so that solutions are bitwise independent
+/// of the thread count (see [`LinearSolver::solve_many`]).
+const SOLVE_PAR: Par = Par::Seq;
+
+/// A compressed-column copy of the analysed pattern, to check that refilled matrices match.
+#[derive(Debug)]
+struct Pattern {
+    n: usize,
+    col_ptr: Vec<usize>,
+    row_idx: Vec<usize>,
+}
+
+/// Aᵀ in compressed columns, with, for every entry, its position in A's value array.
+#[derive(Debug)]
+struct Transpose {
+    col_ptr: Vec<usize>,
+    row_idx: Vec<usize>,
+    src: Vec<usize>,
+}
+
+impl Transpose {
+    fn new(p: &Pattern) -> Self {
+        let n = p.n;
+        let mut col_ptr = vec![0usize; n + 1];
+        for &i in &p.row_idx {
+            col_ptr[i + 1] += 1;
+        }
+        for k in 0..n {
+            col_ptr[k + 1] += col_ptr[k];
+        }
+        let mut next = col_ptr.clone();
+        let mut row_idx = vec![0usize; p.row_idx.len()];
+        let mut src = vec![0usize; p.row_idx.len()];
+        for j in 0..n {
+            for pos in p.col_ptr[j]..p.col_ptr[j + 1] {
+                let i = p.row_idx[pos];
+                row_idx[next[i]] = j;
+                src[next[i]] = pos;
+                next[i] += 1;
+            }
+        }
+        Transpose {
+            col_ptr,
+            row_idx,
+            src,
+        }
+    }
+}
+
+/// The lower triangle of S = ½(A+Aᵀ), with the positions of A_ij and A_ji in A's values.
+#[derive(Debug)]
+struct SymmetricPart {
+    col_ptr: Vec<usize>,
+    row_idx: Vec<usize>,
+    src_a: Vec<usize>,
+    src_at: Vec<usize>,
+    values: Vec<f64>,
+    /// max_i |S_ij| per column j (full symmetric column), refreshed per factorisation.
+    col_scale: Vec<f64>,
+}
+
+impl SymmetricPart {
+    fn new(p: &Pattern) -> Self {
+        let n = p.n;
+        // (col, row, src of A(row,col), src of A(col,row)) for row ≥ col.
+        let mut entries: Vec<(usize, usize, usize, usize)> =
+            Vec::with_capacity(p.row_idx.len() / 2 + n);
+        for j in 0..n {
+            for pos in p.col_ptr[j]..p.col_ptr[j + 1] {
+                let i = p.row_idx[pos];
+                if i == j {
+                    entries.push((j, i, pos, pos));
+                } else if i > j {
+                    entries.push((j, i, pos, NONE));
+                } else {
+                    // A(i,j) with i < j is the transposed partner of S(j,i).
+                    entries.push((i, j, NONE, pos));
+                }
+            }
+        }
+        entries.sort_unstable_by_key(|e| (e.0, e.1));
+        let mut col_ptr = vec![0usize; n + 1];
+        let mut row_idx = Vec::with_capacity(entries.len());
+        let mut src_a = Vec::with_capacity(entries.len());
+        let mut src_at = Vec::with_capacity(entries.len());
+        let mut last: Option<(usize, usize)> = None;
+        for (c, r, sa, st) in entries {
+            if last == Some((c, r)) {
+                let k = row_idx.len() - 1;
+                if sa != NONE {
+                    src_a[k] = sa;
+                }
+                if st != NONE {
+                    src_at[k] = st;
+                }
+                continue;
+            }
+            last = Some((c, r));
+            row_idx.push(r);
+            src_a.push(sa);
+            src_at.push(st);
+            col_ptr[c + 1] += 1;
+        }
+        for k in 0..n {
+            col_ptr[k + 1] += col_ptr[k];
+        }
+        let nnz = row_idx.len();
+        SymmetricPart {
+            col_ptr,
+            row_idx,
+            src_a,
+            src_at,
+            values: vec![0.0; nnz],
+            col_scale: vec![0.0; n],
+        }
+    }
+
+    fn symbolic(&self) -> SymbolicSparseColMatRef<'_, usize> {
+        let n = self.col_ptr.len() - 1;
+        SymbolicSparseColMatRef::new_checked(n, n, &self.col_ptr, None, &self.row_idx)
+    }
+
+    /// Refills S = ½(A+Aᵀ) from A's values; returns ‖S‖₁.
+    fn refill(&mut self, a_val: &[f64]) -> f64 {
+        let n = self.col_ptr.len() - 1;
+        let get = |p: usize| if p == NONE { 0.0 } else { a_val[p] };
+        let mut col_sum = vec![0.0f64; n];
+        self.col_scale.iter_mut().for_each(|s| *s = 0.0);
+        for j in 0..n {
+            for k in self.col_ptr[j]..self.col_ptr[j + 1] {
+                let i = self.row_idx[k];
+                let v = 0.5 * (get(self.src_a[k]) + get(self.src_at[k]));
+                self.values[k] = v;
+                let av = v.abs();
+                col_sum[j] += av;
+                self.col_scale[j] = self.col_scale[j].max(av);
+                if i != j {
+                    col_sum[i] += av;
+                    self.col_scale[i] = self.col_scale[i].max(av);
+                }
+            }
+        }
+        col_sum.into_iter().fold(0.0, f64::max)
+    }
+}
+
+/// The factorisation-specific state kept between iterations.
+enum Kernel {
+    /// faer's own LU path with COLAMD.
+    LuColamd {
+        symbolic: SymbolicLu<usize>,
+        numeric: NumericLu<usize, f64>,
+    },
+    /// Supernodal LU with a custom (AMD / nested-dissection) column ordering.
+    LuCustom {
+        symbolic: lu_sn::SymbolicSupernodalLu<usize>,
+        numeric: lu_sn::SupernodalLu<usize, f64>,
+        col_fwd: Vec<usize>,
+        col_inv: Vec<usize>,
+        row_fwd: Vec<usize>,
+        row_inv: Vec<usize>,
+        at: Transpose,
+        at_values: Vec<f64>,
+    },
+    /// LLᵀ or LDLᵀ of S = ½(A+Aᵀ).
+    Symmetric {
+        symbolic: SymbolicCholesky<usize>,
+        l_values: Vec<f64>,
+        s: SymmetricPart,
+        perm_fwd: Vec<usize>,
+        /// Whether `l_values` holds an LDLᵀ (else LLᵀ) factor.
+        ldlt: bool,
+    },
+}
+
+struct Analysis {
+    pattern: Pattern,
+    kernel: Kernel,
+    factor_mem: MemBuffer,
+    solve_mem: MemBuffer,
+    solve_mem_cols: usize,
+}
+
+/// Sparse direct solver with a kept symbolic analysis, factor storage and scratch memory.
+///
+/// ```
+/// use homeostat::linear_solver::{LinearSolver, LinearSolverConfig, Factorization, Ordering};
+/// use faer::sparse::{SparseColMat, Triplet};
+/// // a 6×6 SPD block: one node
+/// let mut t = Vec::new();
+/// for i in 0..6 { t.push(Triplet::new(i, i, 4.0)); if i > 0 { t.push(Triplet::new(i, i - 1, -1.0)); t.push(Triplet::new(i - 1, i, -1.0)); } }
+/// let k = SparseColMat::<usize, f64>::try_new_from_triplets(6, 6, &t).unwrap();
+/// let mut solver = LinearSolver::new(LinearSolverConfig { factorization: Factorization::Lu, ordering: Ordering::Amd, ..Default::default() });
+/// solver.analyze(k.symbolic()).unwrap();
+/// solver.factor(k.as_ref()).unwrap();
+/// let mut x = vec![1.0; 6];
+/// solver.solve_in_place(&mut x).unwrap();
+/// ```
+pub struct LinearSolver {
+    config: LinearSolverConfig,
+    analysis: Option<Analysis>,
+    factored: bool,
+    inertia: Option<(usize, usize, usize)>,
+    counters: LinearSolverCounters,
+}
+
+impl std::fmt::Debug for LinearSolver {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LinearSolver")
+            .field("config", &self.config)
+            .field("analysed", &self.analysis.is_some())
+            .field("factored", &self.factored)
+            .field("inertia", &self.inertia)
+            .field("counters", &self.counters)
+            .finish()
+    }
+}
+
+fn faer_err(e: impl std::fmt::Debug) -> LinearSolverError {
+    LinearSolverError::Faer {
+        reason: format!("{e:?}"),
+    }
+}
+
+fn alloc(req: StackReq) -> Result<MemBuffer, LinearSolverError> {
+    MemBuffer::try_new(req).map_err(|_| LinearSolverError::OutOfMemory)
+}
+
+impl LinearSolver {
+    /// A solver with the given configuration; nothing is analysed yet.
+    pub fn new(config: LinearSolverConfig) -> Self {
+        Self {
+            config,
+            analysis: None,
+            factored: false,
+            inertia: None,
+            counters: LinearSolverCounters::default(),
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &LinearSolverConfig {
+        &self.config
+    }
+
+    /// Changes the thread parallelism of later factorisations (the factorisation scratch is
+    /// re-sized for it); the held factorisation stays valid.
+    pub fn set_par(&mut self, par: Par) -> Result<(), LinearSolverError> {
+        self.config.par = par;
+        if let Some(an) = self.analysis.as_mut() {
+            an.factor_mem = alloc(factor_scratch(&an.kernel, par))?;
+        }
+        Ok(())
+    }
+
+    /// Symbolic analysis of a pattern, once per topology: ordering, symbolic factorisation and
+    /// allocation of the factor and scratch storage. Any earlier factorisation is discarded.
+    pub fn analyze(
+        &mut self,
+        pattern: SymbolicSparseColMatRef<'_, usize>,
+    ) -> Result<(), LinearSolverError> {
+        let t0 = Instant::now();
+        self.analysis = None;
+        self.factored = false;
+        self.inertia = None;
+        let cfg = self.config;
+        let n = pattern.nrows();
+        if pattern.ncols() != n {
+            return Err(LinearSolverError::InvalidConfig {
+                reason: format!("matrix is {}×{}, not square", n, pattern.ncols()),
+            });
+        }
+        if cfg.block_size == 0 || n % cfg.block_size != 0 {
+            return Err(LinearSolverError::InvalidConfig {
+                reason: format!(
+                    "dimension {n} is not a multiple of block_size {}",
+                    cfg.block_size
+                ),
+            });
+        }
+        let bad = |t: f64| t.is_nan() || t < 0.0;
+        if bad(cfg.pivot_tolerance) || cfg.min_rcond.is_some_and(bad) {
+            return Err(LinearSolverError::InvalidConfig {
+                reason: "negative or NaN tolerance".into(),
+            });
+        }
+        if cfg.ordering == Ordering::Colamd && cfg.factorization != Factorization::Lu {
+            return Err(LinearSolverError::InvalidConfig {
+                reason:
+                    "COLAMD is a column ordering for LU; use Amd or NestedDissection for LLᵀ/LDLᵀ"
+                        .into(),
+            });
+        }
+        // Compact copy of the pattern (also normalises a non-compact input).
+        let mut col_ptr = Vec::with_capacity(n + 1);
+        let mut row_idx = Vec::new();
+        col_ptr.push(0);
+        for j in 0..n {
+            let rows = pattern.row_idx_of_col_raw(j);
+            if rows.windows(2).any(|w| w[0] >= w[1]) {
+                return Err(LinearSolverError::InvalidConfig {
+                    reason: format!("row indices of column {j} are not sorted and unique"),
+                });
+            }
+            row_idx.extend(rows.iter().copied());
+            col_ptr.push(row_idx.len());
+        }
+        let pat = Pattern {
+            n,
+            col_ptr,
+            row_idx,
+        };
+        let pat_ref = SymbolicSparseColMatRef::new_checked(n, n, &pat.col_ptr, None, &pat.row_idx);
+
+        let dof_perm = || -> Result<(Vec<usize>, Vec<usize>), LinearSolverError> {
+            let graph = ordering::NodeGraph::from_pattern(pat_ref, cfg.block_size);
+            let (node_fwd, _) = match cfg.ordering {
+                Ordering::Amd => ordering::amd_nodes(&graph)?,
+                Ordering::NestedDissection => ordering::metis_nodes(&graph)?,
+                Ordering::Colamd => unreachable!("rejected above"),
+            };
+            Ok(ordering::expand_to_dofs(&node_fwd, cfg.block_size))
+        };
+
+        let (kernel, nnz_factor) = match cfg.factorization {
+            Factorization::Lu if cfg.ordering == Ordering::Colamd => {
+                let symbolic = factorize_symbolic_lu(pat_ref, LuSymbolicParams::default())
+                    .map_err(faer_err)?;
+                let at = Transpose::new(&pat);
+                let (fwd, inv) = symbolic.col_perm().arrays();
+                let (fwd, inv) = (fwd.to_vec(), inv.to_vec());
+                let (_, bound) = lu_static_structure(pat_ref, &at, &fwd, &inv, false)?;
+                (
+                    Kernel::LuColamd {
+                        symbolic,
+                        numeric: NumericLu::new(),
+                    },
+                    bound,
+                )
+            }
+            Factorization::Lu => {
+                let (col_fwd, col_inv) = dof_perm()?;
+                let at = Transpose::new(&pat);
+                let (symbolic, bound) =
+                    lu_static_structure(pat_ref, &at, &col_fwd, &col_inv, true)?;
+                let symbolic = symbolic.expect("requested");
+                let nnz = pat.row_idx.len();
+                (
+                    Kernel::LuCustom {
+                        symbolic,
+                        numeric: lu_sn::SupernodalLu::new(),
+                        col_fwd,
+                        col_inv,
+                        row_fwd: vec![0; n],
+                        row_inv: vec![0; n],
+                        at,
+                        at_values: vec![0.0; nnz],
+                    },
+                    bound,
+                )
+            }
+            Factorization::Cholesky | Factorization::Ldlt => {
+                let (fwd, inv) = dof_perm()?;
+                let s = SymmetricPart::new(&pat);
+                let perm = PermRef::new_checked(&fwd, &inv, n);
+                let symbolic = factorize_symbolic_cholesky(
+                    s.symbolic(),
+                    Side::Lower,
+                    SymmetricOrdering::Custom(perm),
+                    CholeskySymbolicParams::default(),
+                )
+                .map_err(faer_err)?;
+                debug_assert!(symbolic.perm().is_some_and(|p| p.arrays().0 == &fwd[..]));
+                let len = symbolic.len_val();
+                let mut l_values = Vec::new();
+                l_values
+                    .try_reserve_exact(len)
+                    .map_err(|_| LinearSolverError::OutOfMemory)?;
+                l_values.resize(len, 0.0);
+                let nnz_l = cholesky_nnz(&symbolic);
+                (
+                    Kernel::Symmetric {
+                        symbolic,
+                        l_values,
+                        s,
+                        perm_fwd: fwd,
+                        ldlt: cfg.factorization == Factorization::Ldlt,
+                    },
+                    nnz_l,
+                )
+            }
+        };
+        let factor_mem = alloc(factor_scratch(&kernel, cfg.par))?;
+        let solve_mem = alloc(solve_scratch(&kernel, n, 1, SOLVE_PAR))?;
+        self.counters.dimension = n;
+        self.counters.nnz_matrix = pat.row_idx.len();
+        self.counters.nnz_factor = nnz_factor;
+        self.analysis = Some(Analysis {
+            pattern: pat,
+            kernel,
+            factor_mem,
+            solve_mem,
+            solve_mem_cols: 1,
+        });
+        self.counters.analyze_count += 1;
+        self.counters.analyze_seconds += t0.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    /// Numeric factorisation of values in the analysed pattern, reusing the symbolic analysis,
+    /// the factor storage and the scratch memory. On error the previous factorisation is gone
+    /// (solves return [`LinearSolverError::NotFactored`]); LDLᵀ inertia stays available when the
+    /// elimination itself completed.
+    pub fn factor(&mut self, a: SparseColMatRef<'_, usize, f64>) -> Result<(), LinearSolverError> {
+        let t0 = Instant::now();
+        self.factored = false;
+        self.inertia = None;
+        let result = self.factor_impl(a);
+        self.counters.factor_seconds += t0.elapsed().as_secs_f64();
+        match result {
+            Ok(()) => {
+                self.factored = true;
+                self.counters.factor_count += 1;
+                Ok(())
+            }
+            Err(e) => {
+                self.counters.factor_failures += 1;
+                Err(e)
+            }
+        }
+    }
+
+    fn factor_impl(&mut self, a: SparseColMatRef<'_, usize, f64>) -> Result<(), LinearSolverError> {
+        let cfg = self.config;
+        let an = self
+            .analysis
+            .as_mut()
+            .ok_or(LinearSolverError::NotAnalyzed)?;
+        let n = an.pattern.n;
+        check_same_pattern(&an.pattern, a)?;
+        let a_val = a.val();
+        if let Some(p) = a_val.iter().position(|v| !v.is_finite()) {
+            let col = an.pattern.col_ptr.partition_point(|&c| c <= p) - 1;
+            return Err(LinearSolverError::NonFinite {
+                location: NonFiniteLocation::Matrix,
+                row: an.pattern.row_idx[p],
+                col,
+                value: a_val[p],
+            });
+        }
+        let a_ref = SparseColMatRef::new(
+            SymbolicSparseColMatRef::new_checked(
+                n,
+                n,
+                &an.pattern.col_ptr,
+                None,
+                &an.pattern.row_idx,
+            ),
+            a_val,
+        );
+        let bs = cfg.block_size;
+        let singular = |dof: usize, reason| LinearSolverError::Singular {
+            dof,
+            node: dof / bs,
+            local: dof % bs,
+            reason,
+        };
+        let stack = MemStack::new(&mut an.factor_mem);
+        let norm1;
+        match &mut an.kernel {
+            Kernel::LuColamd { symbolic, numeric } => {
+                norm1 = col_norm1(a_ref);
+                if let Some(dof) = zero_row_or_column(a_ref) {
+                    return Err(singular(
+                        dof,
+                        SingularReason::ZeroPivot {
+                            relative_pivot: 0.0,
+                        },
+                    ));
+                }
+                match symbolic.factorize_numeric_lu(
+                    numeric,
+                    a_ref,
+                    cfg.par,
+                    stack,
+                    Default::default(),
+                ) {
+                    Ok(_) => {}
+                    Err(LuError::SymbolicSingular { index }) => {
+                        let dof = symbolic.col_perm().arrays().0[index];
+                        return Err(singular(dof, SingularReason::Structural));
+                    }
+                    Err(LuError::Generic(e)) => return Err(faer_err(e)),
+                }
+            }
+            Kernel::LuCustom {
+                symbolic,
+                numeric,
+                col_fwd,
+                col_inv,
+                row_fwd,
+                row_inv,
+                at,
+                at_values,
+            } => {
+                norm1 = col_norm1(a_ref);
+                if let Some(dof) = zero_row_or_column(a_ref) {
+                    return Err(singular(
+                        dof,
+                        SingularReason::ZeroPivot {
+                            relative_pivot: 0.0,
+                        },
+                    ));
+                }
+                for (v, &s) in at_values.iter_mut().zip(&at.src) {
+                    *v = a_val[s];
+                }
+                let at_ref = SparseColMatRef::new(
+                    SymbolicSparseColMatRef::new_checked(n, n, &at.col_ptr, None, &at.row_idx),
+                    &at_values[..],
+                );
+                let col_perm = PermRef::new_checked(&col_fwd[..], &col_inv[..], n);
+                match lu_sn::factorize_supernodal_numeric_lu(
+                    row_fwd,
+                    row_inv,
+                    numeric,
+                    a_ref,
+                    at_ref,
+                    col_perm,
+                    symbolic,
+                    cfg.par,
+                    stack,
+                    Default::default(),
+                ) {
+                    Ok(()) => {}
+                    Err(LuError::SymbolicSingular { index }) => {
+                        return Err(singular(col_fwd[index], SingularReason::Structural));
+                    }
+                    Err(LuError::Generic(e)) => return Err(faer_err(e)),
+                }
+            }
+            Kernel::Symmetric {
+                symbolic,
+                l_values,
+                s,
+                perm_fwd,
+                ldlt,
+            } => {
+                *ldlt = cfg.factorization == Factorization::Ldlt;
+                norm1 = s.refill(a_val);
+                let s_ref = SparseColMatRef::new(s.symbolic(), &s.values[..]);
+                let tol = cfg.pivot_tolerance;
+                // Classifies the LDLᵀ pivots (in elimination order) into the inertia and
+                // returns the first (relative) zero pivot.
+                let classify = |pivots: &[f64]| {
+                    let (mut pos, mut neg, mut zero) = (0usize, 0usize, 0usize);
+                    let mut first_zero: Option<(usize, f64)> = None;
+                    for (k, &d) in pivots.iter().enumerate() {
+                        let dof = perm_fwd[k];
+                        let scale = s.col_scale[dof];
+                        let rel = if scale > 0.0 { d.abs() / scale } else { 0.0 };
+                        if rel <= tol || rel.is_nan() || !d.is_finite() {
+                            zero += 1;
+                            if first_zero.is_none() {
+                                first_zero = Some((dof, rel));
+                            }
+                        } else if d > 0.0 {
+                            pos += 1;
+                        } else {
+                            neg += 1;
+                        }
+                    }
+                    ((pos, neg, zero), first_zero)
+                };
+                match cfg.factorization {
+                    Factorization::Cholesky => {
+                        let llt = symbolic.factorize_numeric_llt(
+                            l_values,
+                            s_ref,
+                            Side::Lower,
+                            LltRegularization::default(),
+                            cfg.par,
+                            stack,
+                            Default::default(),
+                        );
+                        match llt {
+                            Ok(_) => {
+                                let mut pivots = diagonal_of_factor(symbolic, l_values, false);
+                                pivots.iter_mut().for_each(|d| *d *= *d);
+                                let (_, first_zero) = classify(&pivots);
+                                if let Some((dof, rel)) = first_zero {
+                                    return Err(singular(
+                                        dof,
+                                        SingularReason::ZeroPivot {
+                                            relative_pivot: rel,
+                                        },
+                                    ));
+                                }
+                            }
+                            Err(e) => {
+                                let k = match e {
+                                    faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => index,
+                                };
+                                let dof = perm_fwd[k];
+                                // Tell an indefinite matrix from a singular one, and count the
+                                // negative eigenvalues, with an LDLᵀ into the same storage.
+                                let stack = MemStack::new(&mut an.factor_mem);
+                                let ldlt = symbolic.factorize_numeric_ldlt(
+                                    l_values,
+                                    s_ref,
+                                    Side::Lower,
+                                    LdltRegularization::default(),
+                                    cfg.par,
+                                    stack,
+                                    Default::default(),
+                                );
+                                return Err(match ldlt {
+                                    Err(faer::linalg::cholesky::ldlt::factor::LdltError::ZeroPivot { index }) => {
+                                        singular(perm_fwd[index], SingularReason::ZeroPivot { relative_pivot: 0.0 })
+                                    }
+                                    Ok(_) => {
+                                        let pivots = diagonal_of_factor(symbolic, l_values, true);
+                                        let ((_, neg, zero), first_zero) = classify(&pivots);
+                                        match first_zero {
+                                            Some((zdof, rel)) if zero > 0 && neg == 0 => {
+                                                singular(zdof, SingularReason::ZeroPivot { relative_pivot: rel })
+                                            }
+                                            _ => LinearSolverError::NotPositiveDefinite {
+                                                dof,
+                                                node: dof / bs,
+                                                local: dof % bs,
+                                                negative_pivots: neg,
+                                            },
+                                        }
+                                    }
+                                });
+                            }
+                        }
+                    }
+                    Factorization::Ldlt => {
+                        let ldlt = symbolic.factorize_numeric_ldlt(
+                            l_values,
+                            s_ref,
+                            Side::Lower,
+                            LdltRegularization::default(),
+                            cfg.par,
+                            stack,
+                            Default::default(),
+                        );
+                        match ldlt {
+                            Ok(_) => {
+                                let pivots = diagonal_of_factor(symbolic, l_values, true);
+                                let (inertia, first_zero) = classify(&pivots);
+                                self.inertia = Some(inertia);
+                                if let Some((dof, rel)) = first_zero {
+                                    return Err(singular(
+                                        dof,
+                                        SingularReason::ZeroPivot {
+                                            relative_pivot: rel,
+                                        },
+                                    ));
+                                }
+                            }
+                            Err(faer::linalg::cholesky::ldlt::factor::LdltError::ZeroPivot {
+                                index,
+                            }) => {
+                                return Err(singular(
+                                    perm_fwd[index],
+                                    SingularReason::ZeroPivot {
+                                        relative_pivot: 0.0,
+                                    },
+                                ));
+                            }
+                        }
+                    }
+                    Factorization::Lu => unreachable!("symmetric kernel"),
+                }
+            }
+        }
+        // Numerical singularity test by the 1-norm condition estimate (the only one for LU).
+        if let Some(min_rcond) = cfg.min_rcond {
+            let tc = Instant::now();
+            let (inv_norm, null_dof) = estimate_inverse_norm1(an, SOLVE_PAR);
+            let rcond = if inv_norm.is_finite() && norm1 > 0.0 {
+                1.0 / (norm1 * inv_norm)
+            } else {
+                0.0
+            };
+            self.counters.condition_seconds += tc.elapsed().as_secs_f64();
+            self.counters.last_rcond = Some(rcond);
+            if rcond < min_rcond || rcond.is_nan() {
+                return Err(singular(null_dof, SingularReason::IllConditioned { rcond }));
+            }
+        }
+        Ok(())
+    }
+
+    /// Solves A·x = b in place (b on entry, x on exit) with the current factorisation; for
+    /// LLᵀ/LDLᵀ, A is the symmetric part ½(K+Kᵀ).
+    pub fn solve_in_place(&mut self, rhs: &mut [f64]) -> Result<(), LinearSolverError> {
+        let n = rhs.len();
+        self.solve_many(MatMut::from_column_major_slice_mut(rhs, n, 1))
+    }
+
+    /// Solves A·X = B in place for several right-hand sides (the columns of `rhs`), e.g. for
+    /// static condensation; for LLᵀ/LDLᵀ, A is the symmetric part ½(K+Kᵀ).
+    ///
+    /// The triangular solves run sequentially whatever [`LinearSolverConfig::par`] says: faer's
+    /// parallel sparse triangular solves change the last bits of the solution with the thread
+    /// count, while its numeric factorisations do not (tested), and the solves are a small
+    /// part of the cost.
+    pub fn solve_many(&mut self, mut rhs: MatMut<'_, f64>) -> Result<(), LinearSolverError> {
+        let t0 = Instant::now();
+        let par = SOLVE_PAR;
+        let an = self
+            .analysis
+            .as_mut()
+            .ok_or(LinearSolverError::NotAnalyzed)?;
+        if !self.factored {
+            return Err(LinearSolverError::NotFactored);
+        }
+        let n = an.pattern.n;
+        if rhs.nrows() != n {
+            return Err(LinearSolverError::DimensionMismatch {
+                expected: n,
+                found: rhs.nrows(),
+            });
+        }
+        let k = rhs.ncols();
+        check_finite(rhs.rb(), NonFiniteLocation::RightHandSide)?;
+        if k > an.solve_mem_cols {
+            an.solve_mem = alloc(solve_scratch(&an.kernel, n, k, par))?;
+            an.solve_mem_cols = k;
+        }
+        solve_raw(an, rhs.rb_mut(), par, false);
+        self.counters.solve_count += k;
+        self.counters.solve_seconds += t0.elapsed().as_secs_f64();
+        check_finite(rhs.rb(), NonFiniteLocation::Solution)
+    }
+
+    /// Inertia (positive, negative, zero pivots) of ½(K+Kᵀ) from the last LDLᵀ; by Sylvester's
+    /// law of inertia these are the counts of positive, negative and (numerically) zero
+    /// eigenvalues. `None` for LU/LLᵀ or before a completed LDLᵀ elimination.
+    pub fn inertia(&self) -> Option<(usize, usize, usize)> {
+        self.inertia
+    }
+
+    /// Cost counters (wall times, counts, factor size).
+    pub fn counters(&self) -> &LinearSolverCounters {
+        &self.counters
+    }
+
+    /// Whether a valid factorisation of the current values is held.
+    pub fn is_factored(&self) -> bool {
+        self.factored
+    }
+}
+
+fn check_same_pattern(
+    p: &Pattern,
+    a: SparseColMatRef<'_, usize, f64>,
+) -> Result<(), LinearSolverError> {
+    let mismatch = |reason: String| Err(LinearSolverError::PatternMismatch { reason });
+    if a.nrows() != p.n || a.ncols() != p.n {
+        return mismatch(format!(
+            "matrix is {}×{}, analysed {}×{}",
+            a.nrows(),
+            a.ncols(),
+            p.n,
+            p.n
+        ));
+    }
+    let s = a.symbolic();
+    if s.col_nnz().is_some() {
+        return mismatch("non-compact storage (col_nnz set); pass a compact matrix".into());
+    }
+    if s.col_ptr() != &p.col_ptr[..] {
+        let j = s
+            .col_ptr()
+            .iter()
+            .zip(&p.col_ptr)
+            .position(|(x, y)| x != y)
+            .unwrap_or(0);
+        return mismatch(format!(
+            "column pointers differ from column {}",
+            j.saturating_sub(1)
+        ));
+    }
+    if s.row_idx() != &p.row_idx[..] {
+        let k = s
+            .row_idx()
+            .iter()
+            .zip(&p.row_idx)
+            .position(|(x, y)| x != y)
+            .unwrap_or(0);
+        let col = p.col_ptr.partition_point(|&c| c <= k) - 1;
+        return mismatch(format!("row indices of column {col} differ"));
+    }
+    Ok(())
+}
+
+fn check_finite(
+    m: faer::MatRef<'_, f64>,
+    location: NonFiniteLocation,
+) -> Result<(), LinearSolverError> {
+    for j in 0..m.ncols() {
+        for i in 0..m.nrows() {
+            let v = m[(i, j)];
+            if !v.is_finite() {
+                return Err(LinearSolverError::NonFinite {
+                    location,
+                    row: i,
+                    col: j,
+                    value: v,
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// First DOF whose row or column of A is entirely zero: LU would divide by a zero pivot there
+/// and fill the factor with NaN, which hides where the singularity is.
+fn zero_row_or_column(a: SparseColMatRef<'_, usize, f64>) -> Option<usize> {
+    let n = a.ncols();
+    let mut row_nonzero = vec![false; n];
+    let mut first = None;
+    for j in 0..n {
+        let mut col_nonzero = false;
+        for (i, v) in a.row_idx_of_col(j).zip(a.val_of_col(j)) {
+            if *v != 0.0 {
+                col_nonzero = true;
+                row_nonzero[i] = true;
+            }
+        }
+        if !col_nonzero && first.is_none() {
+            first = Some(j);
+        }
+    }
+    let row = row_nonzero.iter().position(|&nz| !nz);
+    match (first, row) {
+        (Some(c), Some(r)) => Some(c.min(r)),
+        (c, r) => c.or(r),
+    }
+}
+
+fn col_norm1(a: SparseColMatRef<'_, usize, f64>) -> f64 {
+    (0..a.ncols())
+        .map(|j| a.val_of_col(j).iter().map(|v| v.abs()).sum::<f64>())
+        .fold(0.0, f64::max)
+}
+
+/// Column elimination tree, column counts of R (Cholesky factor of AᵀA) under the column
+/// ordering, the George–Ng bound 2·nnz(R) − n on nnz(L+U), and optionally faer's supernodal
+/// symbolic LU built on them.
+fn lu_static_structure(
+    a: SymbolicSparseColMatRef<'_, usize>,
+    at: &Transpose,
+    fwd: &[usize],
+    inv: &[usize],
+    build: bool,
+) -> Result<(Option<lu_sn::SymbolicSupernodalLu<usize>>, usize), LinearSolverError> {
+    let n = a.ncols();
+    let perm = PermRef::new_checked(fwd, inv, n);
+    let at_ref = SymbolicSparseColMatRef::new_checked(n, n, &at.col_ptr, None, &at.row_idx);
+    let req = StackReq::any_of(&[
+        qr::col_etree_scratch::<usize>(n, n),
+        qr::postorder_scratch::<usize>(n),
+        qr::column_counts_aat_scratch::<usize>(n, n),
+        lu_sn::factorize_supernodal_symbolic_lu_scratch::<usize>(n, n),
+    ]);
+    let mut mem = alloc(req)?;
+    let mut etree = vec![0usize; n];
+    let etree_ref = qr::col_etree(a, Some(perm), &mut etree, MemStack::new(&mut mem));
+    let mut post = vec![0usize; n];
+    qr::postorder(&mut post, etree_ref, MemStack::new(&mut mem));
+    let mut col_counts = vec![0usize; n];
+    let mut min_col = vec![0usize; n];
+    qr::column_counts_ata(
+        &mut col_counts,
+        &mut min_col,
+        at_ref,
+        Some(perm),
+        etree_ref,
+        &post,
+        MemStack::new(&mut mem),
+    );
+    let nnz_r: usize = col_counts.iter().sum();
+    let bound = (2 * nnz_r).saturating_sub(n);
+    if !build {
+        return Ok((None, bound));
+    }
+    let symbolic = lu_sn::factorize_supernodal_symbolic_lu(
+        a,
+        Some(perm),
+        &min_col,
+        etree_ref,
+        &col_counts,
+        MemStack::new(&mut mem),
+        SymbolicSupernodalParams::default(),
+    )
+    .map_err(faer_err)?;
+    Ok((Some(symbolic), bound))
+}
+
+/// nnz of the lower-triangular Cholesky factor (diagonal included), from the symbolic structure.
+fn cholesky_nnz(symbolic: &SymbolicCholesky<usize>) -> usize {
+    match symbolic.raw() {
+        SymbolicCholeskyRaw::Simplicial(s) => s.row_idx().len(),
+        SymbolicCholeskyRaw::Supernodal(s) => {
+            let begin = s.supernode_begin();
+            let end = s.supernode_end();
+            (0..s.n_supernodes())
+                .map(|k| {
+                    let w = end[k] - begin[k];
+                    w * (w + 1) / 2 + w * s.nnz_per_super()[k]
+                })
+                .sum()
+        }
+    }
+}
+
+/// Diagonal of the factor in elimination order: L_jj for LLᵀ, d_j for LDLᵀ.
+fn diagonal_of_factor(
+    symbolic: &SymbolicCholesky<usize>,
+    l_values: &[f64],
+    ldlt: bool,
+) -> Vec<f64> {
+    let n = symbolic.nrows();
+    let mut d = vec![0.0; n];
+    match symbolic.raw() {
+        SymbolicCholeskyRaw::Simplicial(s) => {
+            // The diagonal is the first stored entry of each column.
+            let col_ptr = s.col_ptr();
+            for j in 0..n {
+                d[j] = l_values[col_ptr[j]];
+            }
+        }
+        SymbolicCholeskyRaw::Supernodal(s) => {
+            for k in 0..s.n_supernodes() {
+                let node = if ldlt {
+                    SupernodalLdltRef::new(s, l_values).supernode(k)
+                } else {
+                    SupernodalLltRef::new(s, l_values).supernode(k)
+                };
+                let start = node.start();
+                let m = node.val();
+                for c in 0..m.ncols() {
+                    d[start + c] = m[(c, c)];
+                }
+            }
+        }
+    }
+    d
+}
+
+fn factor_scratch(kernel: &Kernel, par: Par) -> StackReq {
+    match kernel {
+        Kernel::LuColamd { symbolic, .. } => {
+            symbolic.factorize_numeric_lu_scratch::<f64>(par, Default::default())
+        }
+        Kernel::LuCustom { symbolic, .. } => lu_sn::factorize_supernodal_numeric_lu_scratch::<
+            usize,
+            f64,
+        >(symbolic, Default::default()),
+        Kernel::Symmetric { symbolic, .. } => StackReq::any_of(&[
+            symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
+            symbolic.factorize_numeric_ldlt_scratch::<f64>(par, Default::default()),
+        ]),
+    }
+}
+
+fn solve_scratch(kernel: &Kernel, n: usize, k: usize, par: Par) -> StackReq {
+    match kernel {
+        Kernel::LuColamd { symbolic, .. } => symbolic.solve_in_place_scratch::<f64>(k, par),
+        Kernel::LuCustom { .. } => lu_sn::solve_in_place_scratch::<usize, f64>(n, k, par),
+        Kernel::Symmetric { symbolic, .. } => symbolic.solve_in_place_scratch::<f64>(k, par),
+    }
+}
+
+/// Triangular solves with the held factorisation, no checks; `transpose` solves Aᵀx = b.
+fn solve_raw(an: &mut Analysis, rhs: MatMut<'_, f64>, par: Par, transpose: bool) {
+    let stack = MemStack::new(&mut an.solve_mem);
+    match &an.kernel {
+        Kernel::LuColamd { symbolic, numeric } => {
+            let lu = LuRef::new_unchecked(symbolic, numeric);
+            if transpose {
+                lu.solve_transpose_in_place_with_conj(Conj::No, rhs, par, stack);
+            } else {
+                lu.solve_in_place_with_conj(Conj::No, rhs, par, stack);
+            }
+        }
+        Kernel::LuCustom {
+            numeric,
+            col_fwd,
+            col_inv,
+            row_fwd,
+            row_inv,
+            ..
+        } => {
+            let n = col_fwd.len();
+            let row = PermRef::new_checked(&row_fwd[..], &row_inv[..], n);
+            let col = PermRef::new_checked(&col_fwd[..], &col_inv[..], n);
+            if transpose {
+                numeric.solve_transpose_in_place_with_conj(row, col, Conj::No, rhs, par, stack);
+            } else {
+                numeric.solve_in_place_with_conj(row, col, Conj::No, rhs, par, stack);
+            }
+        }
+        Kernel::Symmetric {
+            symbolic,
+            l_values,
+            ldlt,
+            ..
+        } => {
+            // S is symmetric: the transposed solve is the same solve.
+            let _ = transpose;
+            if *ldlt {
+                LdltRef::new(symbolic, l_values).solve_in_place_with_conj(
+                    Conj::No,
+                    rhs,
+                    par,
+                    stack,
+                );
+            } else {
+                LltRef::new(symbolic, l_values).solve_in_place_with_conj(Conj::No, rhs, par, stack);
+            }
+        }
+    }
+}
+
+/// Hager–Higham estimate of ‖A⁻¹‖₁ (LAPACK `dlacn2`), and the DOF of the largest entry of the
+/// best vector A⁻¹x found, which approximates a null vector when A is nearly singular.
+fn estimate_inverse_norm1(an: &mut Analysis, par: Par) -> (f64, usize) {
+    let n = an.pattern.n;
+    if n == 0 {
+        return (0.0, 0);
+    }
+    let mut x = vec![1.0 / n as f64; n];
+    let argmax = |v: &[f64]| {
+        let mut best = (0usize, -1.0f64);
+        for (i, &vi) in v.iter().enumerate() {
+            let a = if vi.is_finite() {
+                vi.abs()
+            } else {
+                f64::INFINITY
+            };
+            if a > best.1 {
+                best = (i, a);
+            }
+        }
+        best.0
+    };
+    let norm1 = |v: &[f64]| v.iter().map(|a| a.abs()).sum::<f64>();
+    let solve = |an: &mut Analysis, v: &mut [f64], t: bool| {
+        solve_raw(an, MatMut::from_column_major_slice_mut(v, n, 1), par, t);
+    };
+    solve(an, &mut x, false);
+    let mut est = norm1(&x);
+    let mut null_dof = argmax(&x);
+    if !est.is_finite() {
+        return (f64::INFINITY, null_dof);
+    }
+    if n == 1 {
+        return (est, 0);
+    }
+    let sign = |v: &[f64]| {
+        v.iter()
+            .map(|&a| if a >= 0.0 { 1.0 } else { -1.0 })
+            .collect::<Vec<f64>>()
+    };
+    let mut xi = sign(&x);
+    let mut z = xi.clone();
+    solve(an, &mut z, true);
+    let mut j = argmax(&z);
+    for _ in 0..4 {
+        x.iter_mut().for_each(|v| *v = 0.0);
+        x[j] = 1.0;
+        solve(an, &mut x, false);
+        let est_old = est;
+        est = norm1(&x);
+        if !est.is_finite() {
+            return (f64::INFINITY, argmax(&x));
+        }
+        if est > est_old {
+            null_dof = argmax(&x);
+        }
+        let new_xi = sign(&x);
+        if new_xi == xi || est <= est_old {
+            est = est.max(est_old);
+            break;
+        }
+        xi = new_xi;
+        z.copy_from_slice(&xi);
+        solve(an, &mut z, true);
+        let j_last = j;
+        j = argmax(&z);
+        if z[j_last].abs() == z[j].abs() {
+            break;
+        }
+    }
+    // Higham's safeguard against the rare underestimates: an alternating-sign test vector.
+    for (i, v) in x.iter_mut().enumerate() {
+        let s = if i % 2 == 0 { 1.0 } else { -1.0 };
+        *v = s * (1.0 + i as f64 / (n - 1) as f64);
+    }
+    solve(an, &mut x, false);
+    let alt = 2.0 * norm1(&x) / (3.0 * n as f64);
+    if !alt.is_finite() {
+        return (f64::INFINITY, argmax(&x));
+    }
+    if alt > est {
+        est = alt;
+        null_dof = argmax(&x);
+    }
+    (est, null_dof)
+}
+
+#[cfg(test)]
+#[allow(clippy::needless_range_loop)]
+mod tests {
+    use super::*;
+    use faer::sparse::{SparseColMat, Triplet};
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    const BS: usize = 6;
+
+    /// Edges of a random node graph: a ring (so it is connected) plus `extra` random chords
+    /// per node.
+    fn random_edges(n_nodes: usize, extra: usize, rng: &mut ChaCha8Rng) -> Vec<(usize, usize)> {
+        let mut e = Vec::new();
+        for a in 0..n_nodes {
+            e.push((a, (a + 1) % n_nodes));
+            for _ in 0..extra {
+                let b = rng.random_range(0..n_nodes);
+                if b != a {
+                    e.push((a.min(b), a.max(b)));
+                }
+            }
+        }
+        e.iter_mut().for_each(|p| *p = (p.0.min(p.1), p.0.max(p.1)));
+        e.sort_unstable();
+        e.dedup();
+        e.retain(|p| p.0 != p.1);
+        e
+    }
+
+    fn random_block(rng: &mut ChaCha8Rng) -> [[f64; BS]; BS] {
+        let mut b = [[0.0; BS]; BS];
+        for r in b.iter_mut() {
+            for v in r.iter_mut() {
+                *v = rng.random_range(-1.0..1.0);
+            }
+        }
+        b
+    }
+
+    /// Triplets of a block matrix with the pattern of `edges` (both ways) and full diagonal
+    /// blocks; `symmetric` mirrors the off-diagonal blocks; diagonal blocks get `shift`·I plus
+    /// enough to be strictly diagonally dominant when `dominant`.
+    fn block_matrix(
+        n_nodes: usize,
+        edges: &[(usize, usize)],
+        symmetric: bool,
+        dominant: bool,
+        shift: f64,
+        rng: &mut ChaCha8Rng,
+    ) -> SparseColMat<usize, f64> {
+        let n = n_nodes * BS;
+        let mut t = Vec::new();
+        let push_block = |t: &mut Vec<Triplet<usize, usize, f64>>,
+                          a: usize,
+                          b: usize,
+                          m: &[[f64; BS]; BS],
+                          tr: bool| {
+            for r in 0..BS {
+                for c in 0..BS {
+                    let v = if tr { m[c][r] } else { m[r][c] };
+                    t.push(Triplet::new(a * BS + r, b * BS + c, v));
+                }
+            }
+        };
+        for &(a, b) in edges {
+            let m = random_block(rng);
+            push_block(&mut t, a, b, &m, false);
+            if symmetric {
+                push_block(&mut t, b, a, &m, true);
+            } else {
+                let m2 = random_block(rng);
+                push_block(&mut t, b, a, &m2, false);
+            }
+        }
+        // row and column sums of the off-diagonal blocks, for diagonal dominance of both
+        let mut dense_rowsum = vec![0.0f64; n];
+        for tr in &t {
+            dense_rowsum[tr.row] += tr.val.abs();
+            dense_rowsum[tr.col] += tr.val.abs();
+        }
+        for a in 0..n_nodes {
+            let mut m = random_block(rng);
+            if symmetric {
+                for r in 0..BS {
+                    for c in 0..r {
+                        m[r][c] = m[c][r];
+                    }
+                }
+            }
+            for r in 0..BS {
+                let off: f64 = m[r]
+                    .iter()
+                    .enumerate()
+                    .filter(|(c, _)| *c != r)
+                    .map(|(_, v)| v.abs())
+                    .sum();
+                let row = a * BS + r;
+                m[r][r] = shift
+                    + if dominant {
+                        dense_rowsum[row] + off + 1.0
+                    } else {
+                        m[r][r]
+                    };
+            }
+            push_block(&mut t, a, a, &m, false);
+        }
+        SparseColMat::try_new_from_triplets(n, n, &t).unwrap()
+    }
+
+    /// A "rigid mode" matrix: every edge contributes [[C, −C], [−D, D]], which annihilates any
+    /// vector equal to the same 6-vector at every node; `drag`·I is added.
+    fn rigid_mode_matrix(
+        n_nodes: usize,
+        edges: &[(usize, usize)],
+        symmetric: bool,
+        drag: f64,
+        rng: &mut ChaCha8Rng,
+    ) -> SparseColMat<usize, f64> {
+        let n = n_nodes * BS;
+        let mut t = Vec::new();
+        let spd = |rng: &mut ChaCha8Rng| {
+            let b = random_block(rng);
+            let mut c = [[0.0; BS]; BS];
+            for r in 0..BS {
+                for s in 0..BS {
+                    c[r][s] = (0..BS).map(|k| b[r][k] * b[s][k]).sum::<f64>()
+                        + if r == s { 0.5 } else { 0.0 };
+                }
+            }
+            c
+        };
+        for &(a, b) in edges {
+            let c = spd(rng);
+            let d = if symmetric { c } else { spd(rng) };
+            for r in 0..BS {
+                for s in 0..BS {
+                    t.push(Triplet::new(a * BS + r, a * BS + s, c[r][s]));
+                    t.push(Triplet::new(a * BS + r, b * BS + s, -c[r][s]));
+                    t.push(Triplet::new(b * BS + r, a * BS + s, -d[r][s]));
+                    t.push(Triplet::new(b * BS + r, b * BS + s, d[r][s]));
+                }
+            }
+        }
+        for i in 0..n {
+            t.push(Triplet::new(i, i, drag));
+        }
+        SparseColMat::try_new_from_triplets(n, n, &t).unwrap()
+    }
+
+    fn matvec(a: &SparseColMat<usize, f64>, x: &[f64]) -> Vec<f64> {
+        let mut y = vec![0.0; a.nrows()];
+        for j in 0..a.ncols() {
+            for (i, v) in a.as_ref().row_idx_of_col(j).zip(a.as_ref().val_of_col(j)) {
+                y[i] += v * x[j];
+            }
+        }
+        y
+    }
+
+    fn sym_part(a: &SparseColMat<usize, f64>) -> SparseColMat<usize, f64> {
+        let mut t = Vec::new();
+        for j in 0..a.ncols() {
+            for (i, v) in a.as_ref().row_idx_of_col(j).zip(a.as_ref().val_of_col(j)) {
+                t.push(Triplet::new(i, j, 0.5 * v));
+                t.push(Triplet::new(j, i, 0.5 * v));
+            }
+        }
+        SparseColMat::try_new_from_triplets(a.nrows(), a.ncols(), &t).unwrap()
+    }
+
+    fn norm(v: &[f64]) -> f64 {
+        v.iter().map(|x| x * x).sum::<f64>().sqrt()
+    }
+
+    fn rel_residual(a: &SparseColMat<usize, f64>, x: &[f64], b: &[f64]) -> f64 {
+        let ax = matvec(a, x);
+        let r: Vec<f64> = ax.iter().zip(b).map(|(p, q)| p - q).collect();
+        norm(&r) / norm(b)
+    }
+
+    fn dense(a: &SparseColMat<usize, f64>) -> nalgebra::DMatrix<f64> {
+        let mut m = nalgebra::DMatrix::zeros(a.nrows(), a.ncols());
+        for j in 0..a.ncols() {
+            for (i, v) in a.as_ref().row_idx_of_col(j).zip(a.as_ref().val_of_col(j)) {
+                m[(i, j)] += v;
+            }
+        }
+        m
+    }
+
+    fn cfg(f: Factorization, o: Ordering) -> LinearSolverConfig {
+        LinearSolverConfig {
+            factorization: f,
+            ordering: o,
+            ..Default::default()
+        }
+    }
+
+    const ALL: [(Factorization, Ordering); 7] = [
+        (Factorization::Lu, Ordering::Amd),
+        (Factorization::Lu, Ordering::NestedDissection),
+        (Factorization::Lu, Ordering::Colamd),
+        (Factorization::Cholesky, Ordering::Amd),
+        (Factorization::Cholesky, Ordering::NestedDissection),
+        (Factorization::Ldlt, Ordering::Amd),
+        (Factorization::Ldlt, Ordering::NestedDissection),
+    ];
+
+    fn solve_once(
+        c: LinearSolverConfig,
+        a: &SparseColMat<usize, f64>,
+        b: &[f64],
+    ) -> Result<Vec<f64>, LinearSolverError> {
+        let mut s = LinearSolver::new(c);
+        s.analyze(a.symbolic())?;
+        s.factor(a.as_ref())?;
+        let mut x = b.to_vec();
+        s.solve_in_place(&mut x)?;
+        Ok(x)
+    }
+
+    #[test]
+    fn lu_solves_nonsymmetric_block_matrices() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        for &n_nodes in &[1usize, 7, 60, 400] {
+            let edges = random_edges(n_nodes, 2, &mut rng);
+            let a = block_matrix(n_nodes, &edges, false, true, 0.0, &mut rng);
+            let x_true: Vec<f64> = (0..a.nrows())
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let b = matvec(&a, &x_true);
+            for o in [Ordering::Amd, Ordering::NestedDissection, Ordering::Colamd] {
+                let x = solve_once(cfg(Factorization::Lu, o), &a, &b).unwrap();
+                let res = rel_residual(&a, &x, &b);
+                assert!(res < 1e-12, "LU {o:?} n_nodes={n_nodes}: residual {res:e}");
+                let err = norm(
+                    &x.iter()
+                        .zip(&x_true)
+                        .map(|(p, q)| p - q)
+                        .collect::<Vec<_>>(),
+                ) / norm(&x_true);
+                assert!(err < 1e-10, "LU {o:?}: error {err:e}");
+            }
+        }
+    }
+
+    #[test]
+    fn all_factorisations_and_orderings_agree_on_spd() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let n_nodes = 300;
+        let edges = random_edges(n_nodes, 2, &mut rng);
+        let a = block_matrix(n_nodes, &edges, true, true, 0.0, &mut rng);
+        let x_true: Vec<f64> = (0..a.nrows())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let b = matvec(&a, &x_true);
+        for (f, o) in ALL {
+            let x = solve_once(cfg(f, o), &a, &b).unwrap();
+            let res = rel_residual(&a, &x, &b);
+            assert!(res < 1e-12, "{f:?}/{o:?}: residual {res:e}");
+            let err = norm(
+                &x.iter()
+                    .zip(&x_true)
+                    .map(|(p, q)| p - q)
+                    .collect::<Vec<_>>(),
+            ) / norm(&x_true);
+            assert!(err < 1e-11, "{f:?}/{o:?}: error {err:e}");
+        }
+    }
+
+    #[test]
+    fn symmetric_factorisations_solve_the_symmetric_part() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let n_nodes = 120;
+        let edges = random_edges(n_nodes, 2, &mut rng);
+        let a = block_matrix(n_nodes, &edges, false, true, 0.0, &mut rng);
+        let s = sym_part(&a);
+        let b: Vec<f64> = (0..a.nrows())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        for f in [Factorization::Cholesky, Factorization::Ldlt] {
+            for o in [Ordering::Amd, Ordering::NestedDissection] {
+                let x = solve_once(cfg(f, o), &a, &b).unwrap();
+                let res = rel_residual(&s, &x, &b);
+                assert!(
+                    res < 1e-12,
+                    "{f:?}/{o:?}: residual of ½(A+Aᵀ)x=b is {res:e}"
+                );
+                assert!(rel_residual(&a, &x, &b) > 1e-6, "A itself is not symmetric");
+            }
+        }
+    }
+
+    #[test]
+    fn refactor_same_pattern_without_reanalysis() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let n_nodes = 200;
+        let edges = random_edges(n_nodes, 2, &mut rng);
+        for (f, o) in ALL {
+            let symmetric = f != Factorization::Lu;
+            let a1 = block_matrix(
+                n_nodes,
+                &edges,
+                symmetric,
+                true,
+                0.0,
+                &mut ChaCha8Rng::seed_from_u64(10),
+            );
+            let a2 = block_matrix(
+                n_nodes,
+                &edges,
+                symmetric,
+                true,
+                0.0,
+                &mut ChaCha8Rng::seed_from_u64(11),
+            );
+            assert_eq!(a1.symbolic().row_idx(), a2.symbolic().row_idx());
+            assert!(a1.val() != a2.val());
+            let mut s = LinearSolver::new(cfg(f, o));
+            s.analyze(a1.symbolic()).unwrap();
+            for a in [&a1, &a2, &a1] {
+                let b: Vec<f64> = (0..a.nrows())
+                    .map(|_| rng.random_range(-1.0..1.0))
+                    .collect();
+                s.factor(a.as_ref()).unwrap();
+                let mut x = b.clone();
+                s.solve_in_place(&mut x).unwrap();
+                let res = rel_residual(a, &x, &b);
+                assert!(res < 1e-12, "{f:?}/{o:?}: residual {res:e} after refactor");
+            }
+            let c = s.counters();
+            assert_eq!((c.analyze_count, c.factor_count, c.solve_count), (1, 3, 3));
+            assert!(c.nnz_factor >= c.dimension);
+        }
+    }
+
+    #[test]
+    fn solve_many_matches_single_solves() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let n_nodes = 80;
+        let edges = random_edges(n_nodes, 2, &mut rng);
+        let a = block_matrix(n_nodes, &edges, false, true, 0.0, &mut rng);
+        let n = a.nrows();
+        let k = 5;
+        let mut bmat = faer::Mat::<f64>::zeros(n, k);
+        for j in 0..k {
+            for i in 0..n {
+                bmat[(i, j)] = rng.random_range(-1.0..1.0);
+            }
+        }
+        let mut s = LinearSolver::new(cfg(Factorization::Lu, Ordering::NestedDissection));
+        s.analyze(a.symbolic()).unwrap();
+        s.factor(a.as_ref()).unwrap();
+        let mut x = bmat.clone();
+        s.solve_many(x.as_mut()).unwrap();
+        for j in 0..k {
+            let mut xj: Vec<f64> = (0..n).map(|i| bmat[(i, j)]).collect();
+            let bj = xj.clone();
+            s.solve_in_place(&mut xj).unwrap();
+            for i in 0..n {
+                assert!((xj[i] - x[(i, j)]).abs() <= 1e-13 * (1.0 + xj[i].abs()));
+            }
+            assert!(rel_residual(&a, &xj, &bj) < 1e-12);
+        }
+    }
+
+    #[test]
+    fn rigid_modes_are_singular_and_drag_removes_them() {
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let n_nodes = 150;
+        let edges = random_edges(n_nodes, 2, &mut rng);
+        for (f, o) in ALL {
+            let symmetric = f != Factorization::Lu;
+            let a = rigid_mode_matrix(
+                n_nodes,
+                &edges,
+                symmetric,
+                0.0,
+                &mut ChaCha8Rng::seed_from_u64(20),
+            );
+            let mut s = LinearSolver::new(cfg(f, o));
+            s.analyze(a.symbolic()).unwrap();
+            match s.factor(a.as_ref()) {
+                Err(LinearSolverError::Singular {
+                    dof, node, local, ..
+                }) => {
+                    assert!(dof < a.nrows() && node == dof / 6 && local == dof % 6);
+                }
+                other => panic!("{f:?}/{o:?}: expected Singular, got {other:?}"),
+            }
+            assert!(matches!(
+                s.solve_in_place(&mut vec![1.0; a.nrows()]),
+                Err(LinearSolverError::NotFactored)
+            ));
+            if f == Factorization::Ldlt {
+                let (_, neg, zero) = s.inertia().expect("LDLᵀ elimination completed");
+                assert_eq!(neg, 0, "rigid-mode matrix is positive semidefinite");
+                assert!(zero >= 1);
+            }
+            // the viscous drag term makes the same pattern regular
+            let ad = rigid_mode_matrix(
+                n_nodes,
+                &edges,
+                symmetric,
+                1e-2,
+                &mut ChaCha8Rng::seed_from_u64(20),
+            );
+            s.factor(ad.as_ref())
+                .unwrap_or_else(|e| panic!("{f:?}/{o:?} with drag: {e}"));
+            let b: Vec<f64> = (0..a.nrows())
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let mut x = b.clone();
+            s.solve_in_place(&mut x).unwrap();
+            let res = rel_residual(&ad, &x, &b);
+            assert!(res < 1e-10, "{f:?}/{o:?}: residual {res:e} with drag");
+            if f == Factorization::Ldlt {
+                assert_eq!(s.inertia(), Some((a.nrows(), 0, 0)));
+            }
+        }
+    }
+
+    #[test]
+    fn zero_block_is_singular() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let n_nodes = 40;
+        let edges = random_edges(n_nodes, 2, &mut rng);
+        for (f, o) in ALL {
+            let mut a = block_matrix(n_nodes, &edges, f != Factorization::Lu, true, 0.0, &mut rng);
+            // zero every entry of the rows and columns of node 13 (kept in the pattern)
+            let (sym, val) = a.parts_mut();
+            for j in 0..sym.ncols() {
+                for (k, i) in (sym.col_ptr()[j]..sym.col_ptr()[j + 1]).zip(sym.row_idx_of_col(j)) {
+                    if i / 6 == 13 || j / 6 == 13 {
+                        val[k] = 0.0;
+                    }
+                }
+            }
+            let mut s = LinearSolver::new(cfg(f, o));
+            s.analyze(a.symbolic()).unwrap();
+            match s.factor(a.as_ref()) {
+                Err(LinearSolverError::Singular { node, .. }) => {
+                    assert_eq!(
+                        node, 13,
+                        "{f:?}/{o:?}: the singular DOF lies in the zero block"
+                    )
+                }
+                other => panic!("{f:?}/{o:?}: expected Singular, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn indefinite_matrix_inertia_matches_dense_eigenvalues() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let n_nodes = 25;
+        let edges = random_edges(n_nodes, 2, &mut rng);
+        let spd = block_matrix(n_nodes, &edges, true, false, 0.0, &mut rng);
+        let eig = nalgebra::SymmetricEigen::new(dense(&spd)).eigenvalues;
+        let mut ev: Vec<f64> = eig.iter().copied().collect();
+        ev.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        // shift into the spectrum, halfway between two well-separated eigenvalues
+        let k = ev.len() / 3;
+        let (i, _) = (k..2 * k)
+            .map(|i| (i, ev[i + 1] - ev[i]))
+            .fold((k, 0.0), |b, c| if c.1 > b.1 { c } else { b });
+        let sigma = 0.5 * (ev[i] + ev[i + 1]);
+        let mut t = Vec::new();
+        for j in 0..spd.ncols() {
+            for (r, v) in spd
+                .as_ref()
+                .row_idx_of_col(j)
+                .zip(spd.as_ref().val_of_col(j))
+            {
+                t.push(Triplet::new(r, j, if r == j { v - sigma } else { *v }));
+            }
+        }
+        let a = SparseColMat::try_new_from_triplets(spd.nrows(), spd.ncols(), &t).unwrap();
+        let negative = ev.iter().filter(|&&e| e < sigma).count();
+        assert_eq!(negative, i + 1);
+        let eig_a = nalgebra::SymmetricEigen::new(dense(&a)).eigenvalues;
+        assert_eq!(eig_a.iter().filter(|&&e| e < 0.0).count(), negative);
+        for o in [Ordering::Amd, Ordering::NestedDissection] {
+            let mut s = LinearSolver::new(cfg(Factorization::Ldlt, o));
+            s.analyze(a.symbolic()).unwrap();
+            s.factor(a.as_ref()).unwrap();
+            assert_eq!(
+                s.inertia(),
+                Some((a.nrows() - negative, negative, 0)),
+                "{o:?}"
+            );
+            let b: Vec<f64> = (0..a.nrows())
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let mut x = b.clone();
+            s.solve_in_place(&mut x).unwrap();
+            assert!(rel_residual(&a, &x, &b) < 1e-10);
+
+            let mut s = LinearSolver::new(cfg(Factorization::Cholesky, o));
+            s.analyze(a.symbolic()).unwrap();
+            match s.factor(a.as_ref()) {
+                Err(LinearSolverError::NotPositiveDefinite {
+                    negative_pivots, ..
+                }) => {
+                    assert_eq!(negative_pivots, negative)
+                }
+                other => panic!("expected NotPositiveDefinite, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn condition_estimate_brackets_the_dense_reference() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let n_nodes = 20;
+        let edges = random_edges(n_nodes, 2, &mut rng);
+        let a = block_matrix(n_nodes, &edges, false, false, 0.0, &mut rng);
+        let d = dense(&a);
+        let inv = d.clone().try_inverse().unwrap();
+        let norm1 = |m: &nalgebra::DMatrix<f64>| {
+            (0..m.ncols())
+                .map(|j| m.column(j).abs().sum())
+                .fold(0.0, f64::max)
+        };
+        let true_rcond = 1.0 / (norm1(&d) * norm1(&inv));
+        for (f, o) in [
+            (Factorization::Lu, Ordering::Amd),
+            (Factorization::Lu, Ordering::Colamd),
+        ] {
+            let mut s = LinearSolver::new(LinearSolverConfig {
+                min_rcond: Some(0.0),
+                ..cfg(f, o)
+            });
+            s.analyze(a.symbolic()).unwrap();
+            s.factor(a.as_ref()).unwrap();
+            let est = s.counters().last_rcond.unwrap();
+            // the estimator gives a lower bound of ‖A⁻¹‖₁, so rcond is over-estimated, rarely by > 3
+            assert!(
+                est >= true_rcond * (1.0 - 1e-10) && est <= 10.0 * true_rcond,
+                "{est:e} vs {true_rcond:e}"
+            );
+        }
+    }
+
+    #[test]
+    fn non_finite_input_and_pattern_changes_are_errors() {
+        let mut rng = ChaCha8Rng::seed_from_u64(10);
+        let n_nodes = 30;
+        let edges = random_edges(n_nodes, 2, &mut rng);
+        for (f, o) in ALL {
+            let a = block_matrix(n_nodes, &edges, true, true, 0.0, &mut rng);
+            let mut s = LinearSolver::new(cfg(f, o));
+            assert!(matches!(
+                s.factor(a.as_ref()),
+                Err(LinearSolverError::NotAnalyzed)
+            ));
+            s.analyze(a.symbolic()).unwrap();
+            let mut bad = a.clone();
+            let k = 17;
+            bad.val_mut()[k] = f64::NAN;
+            let row = bad.symbolic().row_idx()[k];
+            match s.factor(bad.as_ref()) {
+                Err(LinearSolverError::NonFinite {
+                    location: NonFiniteLocation::Matrix,
+                    row: r,
+                    ..
+                }) => assert_eq!(r, row),
+                other => panic!("expected NonFinite, got {other:?}"),
+            }
+            bad.val_mut()[k] = f64::INFINITY;
+            assert!(matches!(
+                s.factor(bad.as_ref()),
+                Err(LinearSolverError::NonFinite { .. })
+            ));
+            // a different pattern
+            let other = block_matrix(
+                n_nodes,
+                &random_edges(n_nodes, 2, &mut rng),
+                true,
+                true,
+                0.0,
+                &mut rng,
+            );
+            assert!(matches!(
+                s.factor(other.as_ref()),
+                Err(LinearSolverError::PatternMismatch { .. })
+            ));
+            // NaN right-hand side
+            s.factor(a.as_ref()).unwrap();
+            let mut b = vec![1.0; a.nrows()];
+            b[3] = f64::NAN;
+            assert!(matches!(
+                s.solve_in_place(&mut b),
+                Err(LinearSolverError::NonFinite {
+                    location: NonFiniteLocation::RightHandSide,
+                    row: 3,
+                    ..
+                })
+            ));
+            assert!(matches!(
+                s.solve_in_place(&mut [1.0; 5]),
+                Err(LinearSolverError::DimensionMismatch { .. })
+            ));
+        }
+        // structural errors of the configuration
+        let a = block_matrix(3, &[(0, 1)], true, true, 0.0, &mut rng);
+        let mut s = LinearSolver::new(LinearSolverConfig {
+            block_size: 4,
+            ..Default::default()
+        });
+        assert!(matches!(
+            s.analyze(a.symbolic()),
+            Err(LinearSolverError::InvalidConfig { .. })
+        ));
+        let mut s = LinearSolver::new(cfg(Factorization::Cholesky, Ordering::Colamd));
+        assert!(matches!(
+            s.analyze(a.symbolic()),
+            Err(LinearSolverError::InvalidConfig { .. })
+        ));
+    }
+
+    /// 3D periodic lattice of nodes with 6 neighbours: a graph where orderings matter.
+    fn lattice_edges(m: usize) -> Vec<(usize, usize)> {
+        let id = |i: usize, j: usize, k: usize| (i % m) + m * ((j % m) + m * (k % m));
+        let mut e = Vec::new();
+        for i in 0..m {
+            for j in 0..m {
+                for k in 0..m {
+                    let a = id(i, j, k);
+                    for b in [id(i + 1, j, k), id(i, j + 1, k), id(i, j, k + 1)] {
+                        e.push((a.min(b), a.max(b)));
+                    }
+                }
+            }
+        }
+        e.sort_unstable();
+        e.dedup();
+        e
+    }
+
+    #[test]
+    fn nested_dissection_fill_is_competitive_with_amd() {
+        let m = 8;
+        let n_nodes = m * m * m;
+        let edges = lattice_edges(m);
+        let a = block_matrix(
+            n_nodes,
+            &edges,
+            true,
+            true,
+            0.0,
+            &mut ChaCha8Rng::seed_from_u64(11),
+        );
+        let nnz = |o| {
+            let mut s = LinearSolver::new(cfg(Factorization::Cholesky, o));
+            s.analyze(a.symbolic()).unwrap();
+            s.counters().nnz_factor
+        };
+        let (amd, nd) = (nnz(Ordering::Amd), nnz(Ordering::NestedDissection));
+        // dense factor would be n²/2 ≈ 4.7e6; a wrong permutation direction gives far more fill
+        assert!(nd < 2 * amd && amd < 2 * nd, "AMD {amd}, ND {nd}");
+        assert!(nd < a.nrows() * a.nrows() / 8, "ND fill {nd}");
+    }
+
+    #[test]
+    fn thread_count_does_not_change_the_solution() {
+        let m = 9;
+        let n_nodes = m * m * m;
+        let edges = lattice_edges(m);
+        for (f, o) in ALL {
+            let a = block_matrix(
+                n_nodes,
+                &edges,
+                f != Factorization::Lu,
+                true,
+                0.0,
+                &mut ChaCha8Rng::seed_from_u64(12),
+            );
+            let b: Vec<f64> = (0..a.nrows())
+                .map(|i| ((i * 7919) % 101) as f64 / 101.0 - 0.5)
+                .collect();
+            let run = |par: Par| {
+                let mut s = LinearSolver::new(LinearSolverConfig { par, ..cfg(f, o) });
+                s.analyze(a.symbolic()).unwrap();
+                s.factor(a.as_ref()).unwrap();
+                let mut x = b.clone();
+                s.solve_in_place(&mut x).unwrap();
+                (x, s.counters().last_rcond)
+            };
+            let (x1, r1) = run(Par::Seq);
+            let (x2, r2) = run(Par::rayon(2));
+            assert!(
+                x1.iter().zip(&x2).all(|(p, q)| p.to_bits() == q.to_bits()),
+                "{f:?}/{o:?}: solutions differ between 1 and 2 threads"
+            );
+            assert_eq!(r1.map(f64::to_bits), r2.map(f64::to_bits));
+        }
+    }
+}
