@@ -36,7 +36,8 @@ use faer::sparse::linalg::cholesky::{
     SymmetricOrdering,
 };
 use faer::sparse::linalg::lu::{
-    factorize_symbolic_lu, supernodal as lu_sn, LuRef, LuSymbolicParams, NumericLu, SymbolicLu,
+    factorize_symbolic_lu, simplicial as lu_simp, supernodal as lu_sn, LuRef, LuSymbolicParams,
+    NumericLu, SymbolicLu,
 };
 use faer::sparse::linalg::{qr, LuError, SymbolicSupernodalParams};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
@@ -59,8 +60,14 @@ pub enum Ordering {
 /// Which matrix is factorised and how.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Factorization {
-    /// Supernodal LU with partial (row) pivoting of the full, non-symmetric matrix K.
+    /// Supernodal LU with partial (row) pivoting of the full, non-symmetric matrix K. faer
+    /// allocates its supernodes for the George–Ng bound (the Cholesky factor of KᵀK), which for
+    /// beam networks is 10–25× the fill of LLᵀ: see `docs/BENCHMARKS.md`.
     Lu,
+    /// Left-looking (Gilbert–Peierls) simplicial LU with partial pivoting of K: the fill follows
+    /// the pivots actually chosen, ≈ 2× that of LLᵀ for these nearly symmetric matrices, but it
+    /// runs scalar (no dense kernels) and sequentially.
+    LuSimplicial,
     /// Supernodal LLᵀ of the symmetric part ½(K+Kᵀ); fails unless it is positive definite.
     Cholesky,
     /// Unpivoted LDLᵀ of ½(K+Kᵀ); reports the inertia (counts of positive, negative and zero
@@ -429,6 +436,14 @@ enum Kernel {
         at: Transpose,
         at_values: Vec<f64>,
     },
+    /// Simplicial LU with a custom column ordering.
+    LuSimplicial {
+        numeric: lu_simp::SimplicialLu<usize, f64>,
+        col_fwd: Vec<usize>,
+        col_inv: Vec<usize>,
+        row_fwd: Vec<usize>,
+        row_inv: Vec<usize>,
+    },
     /// LLᵀ or LDLᵀ of S = ½(A+Aᵀ).
     Symmetric {
         symbolic: SymbolicCholesky<usize>,
@@ -554,7 +569,7 @@ impl LinearSolver {
         if cfg.ordering == Ordering::Colamd && cfg.factorization != Factorization::Lu {
             return Err(LinearSolverError::InvalidConfig {
                 reason:
-                    "COLAMD is a column ordering for LU; use Amd or NestedDissection for LLᵀ/LDLᵀ"
+                    "COLAMD is available for the supernodal LU only; use Amd or NestedDissection"
                         .into(),
             });
         }
@@ -624,6 +639,19 @@ impl LinearSolver {
                         at_values: vec![0.0; nnz],
                     },
                     bound,
+                )
+            }
+            Factorization::LuSimplicial => {
+                let (col_fwd, col_inv) = dof_perm()?;
+                (
+                    Kernel::LuSimplicial {
+                        numeric: lu_simp::SimplicialLu::new(),
+                        col_fwd,
+                        col_inv,
+                        row_fwd: vec![0; n],
+                        row_inv: vec![0; n],
+                    },
+                    0,
                 )
             }
             Factorization::Cholesky | Factorization::Ldlt => {
@@ -806,6 +834,37 @@ impl LinearSolver {
                     Err(LuError::Generic(e)) => return Err(faer_err(e)),
                 }
             }
+            Kernel::LuSimplicial {
+                numeric,
+                col_fwd,
+                col_inv,
+                row_fwd,
+                row_inv,
+            } => {
+                norm1 = col_norm1(a_ref);
+                if let Some(dof) = zero_row_or_column(a_ref) {
+                    return Err(singular(
+                        dof,
+                        SingularReason::ZeroPivot {
+                            relative_pivot: 0.0,
+                        },
+                    ));
+                }
+                let col_perm = PermRef::new_checked(&col_fwd[..], &col_inv[..], n);
+                match lu_simp::factorize_simplicial_numeric_lu(
+                    row_fwd, row_inv, numeric, a_ref, col_perm, stack,
+                ) {
+                    Ok(()) => {}
+                    Err(LuError::SymbolicSingular { index }) => {
+                        return Err(singular(col_fwd[index], SingularReason::Structural));
+                    }
+                    Err(LuError::Generic(e)) => return Err(faer_err(e)),
+                }
+                // the fill is known only now; the unit diagonal of L is stored too
+                self.counters.nnz_factor = numeric.l_factor_unsorted().val().len()
+                    + numeric.u_factor_unsorted().val().len()
+                    - n;
+            }
             Kernel::Symmetric {
                 symbolic,
                 l_values,
@@ -940,7 +999,9 @@ impl LinearSolver {
                             }
                         }
                     }
-                    Factorization::Lu => unreachable!("symmetric kernel"),
+                    Factorization::Lu | Factorization::LuSimplicial => {
+                        unreachable!("symmetric kernel")
+                    }
                 }
             }
         }
@@ -1230,6 +1291,10 @@ fn factor_scratch(kernel: &Kernel, par: Par) -> StackReq {
             usize,
             f64,
         >(symbolic, Default::default()),
+        Kernel::LuSimplicial { col_fwd, .. } => lu_simp::factorize_simplicial_numeric_lu_scratch::<
+            usize,
+            f64,
+        >(col_fwd.len(), col_fwd.len()),
         Kernel::Symmetric { symbolic, .. } => StackReq::any_of(&[
             symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
             symbolic.factorize_numeric_ldlt_scratch::<f64>(par, Default::default()),
@@ -1241,6 +1306,7 @@ fn solve_scratch(kernel: &Kernel, n: usize, k: usize, par: Par) -> StackReq {
     match kernel {
         Kernel::LuColamd { symbolic, .. } => symbolic.solve_in_place_scratch::<f64>(k, par),
         Kernel::LuCustom { .. } => lu_sn::solve_in_place_scratch::<usize, f64>(n, k, par),
+        Kernel::LuSimplicial { .. } => lu_simp::solve_in_place_scratch::<usize, f64>(n, k, par),
         Kernel::Symmetric { symbolic, .. } => symbolic.solve_in_place_scratch::<f64>(k, par),
     }
 }
@@ -1264,6 +1330,22 @@ fn solve_raw(an: &mut Analysis, rhs: MatMut<'_, f64>, par: Par, transpose: bool)
             row_fwd,
             row_inv,
             ..
+        } => {
+            let n = col_fwd.len();
+            let row = PermRef::new_checked(&row_fwd[..], &row_inv[..], n);
+            let col = PermRef::new_checked(&col_fwd[..], &col_inv[..], n);
+            if transpose {
+                numeric.solve_transpose_in_place_with_conj(row, col, Conj::No, rhs, par, stack);
+            } else {
+                numeric.solve_in_place_with_conj(row, col, Conj::No, rhs, par, stack);
+            }
+        }
+        Kernel::LuSimplicial {
+            numeric,
+            col_fwd,
+            col_inv,
+            row_fwd,
+            row_inv,
         } => {
             let n = col_fwd.len();
             let row = PermRef::new_checked(&row_fwd[..], &row_inv[..], n);
@@ -1582,7 +1664,13 @@ mod tests {
         }
     }
 
-    const ALL: [(Factorization, Ordering); 7] = [
+    fn is_lu(f: Factorization) -> bool {
+        matches!(f, Factorization::Lu | Factorization::LuSimplicial)
+    }
+
+    const ALL: [(Factorization, Ordering); 9] = [
+        (Factorization::LuSimplicial, Ordering::Amd),
+        (Factorization::LuSimplicial, Ordering::NestedDissection),
         (Factorization::Lu, Ordering::Amd),
         (Factorization::Lu, Ordering::NestedDissection),
         (Factorization::Lu, Ordering::Colamd),
@@ -1615,17 +1703,20 @@ mod tests {
                 .map(|_| rng.random_range(-1.0..1.0))
                 .collect();
             let b = matvec(&a, &x_true);
-            for o in [Ordering::Amd, Ordering::NestedDissection, Ordering::Colamd] {
-                let x = solve_once(cfg(Factorization::Lu, o), &a, &b).unwrap();
+            for (f, o) in ALL.into_iter().filter(|(f, _)| is_lu(*f)) {
+                let x = solve_once(cfg(f, o), &a, &b).unwrap();
                 let res = rel_residual(&a, &x, &b);
-                assert!(res < 1e-12, "LU {o:?} n_nodes={n_nodes}: residual {res:e}");
+                assert!(
+                    res < 1e-12,
+                    "{f:?} {o:?} n_nodes={n_nodes}: residual {res:e}"
+                );
                 let err = norm(
                     &x.iter()
                         .zip(&x_true)
                         .map(|(p, q)| p - q)
                         .collect::<Vec<_>>(),
                 ) / norm(&x_true);
-                assert!(err < 1e-10, "LU {o:?}: error {err:e}");
+                assert!(err < 1e-10, "{f:?} {o:?}: error {err:e}");
             }
         }
     }
@@ -1683,7 +1774,7 @@ mod tests {
         let n_nodes = 200;
         let edges = random_edges(n_nodes, 2, &mut rng);
         for (f, o) in ALL {
-            let symmetric = f != Factorization::Lu;
+            let symmetric = !is_lu(f);
             let a1 = block_matrix(
                 n_nodes,
                 &edges,
@@ -1756,7 +1847,7 @@ mod tests {
         let n_nodes = 150;
         let edges = random_edges(n_nodes, 2, &mut rng);
         for (f, o) in ALL {
-            let symmetric = f != Factorization::Lu;
+            let symmetric = !is_lu(f);
             let a = rigid_mode_matrix(
                 n_nodes,
                 &edges,
@@ -1812,7 +1903,7 @@ mod tests {
         let n_nodes = 40;
         let edges = random_edges(n_nodes, 2, &mut rng);
         for (f, o) in ALL {
-            let mut a = block_matrix(n_nodes, &edges, f != Factorization::Lu, true, 0.0, &mut rng);
+            let mut a = block_matrix(n_nodes, &edges, !is_lu(f), true, 0.0, &mut rng);
             // zero every entry of the rows and columns of node 13 (kept in the pattern)
             let (sym, val) = a.parts_mut();
             for j in 0..sym.ncols() {
@@ -1912,6 +2003,7 @@ mod tests {
         for (f, o) in [
             (Factorization::Lu, Ordering::Amd),
             (Factorization::Lu, Ordering::Colamd),
+            (Factorization::LuSimplicial, Ordering::NestedDissection),
         ] {
             let mut s = LinearSolver::new(LinearSolverConfig {
                 min_rcond: Some(0.0),
@@ -2057,7 +2149,7 @@ mod tests {
             let a = block_matrix(
                 n_nodes,
                 &edges,
-                f != Factorization::Lu,
+                !is_lu(f),
                 true,
                 0.0,
                 &mut ChaCha8Rng::seed_from_u64(12),
