@@ -17,7 +17,7 @@
 use std::time::Instant;
 
 use crate::assembly::BlockPattern;
-use crate::linear_solver::{LinearSolver, LinearSolverConfig, LinearSolverError};
+use crate::linear_solver::{Factorization, LinearSolver, LinearSolverConfig, LinearSolverError};
 
 /// A nonlinear system r(X; λ) = 0 on a fixed sparsity pattern.
 pub trait NonlinearProblem {
@@ -54,8 +54,7 @@ pub struct ProblemError(pub String);
 
 /// Settings of the Newton solver. Defaults follow MODEL.md §4 (absolute tolerances in
 /// µm–s–pN units) with relative tolerances for problems in other units.
-#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[derive(Clone, Debug)]
 pub struct NewtonConfig {
     /// Converged when ‖r‖ ≤ max(`residual_abs`, `residual_rel`·‖r₀‖), r₀ the residual at the start
     /// of the step (pN and pN·µm mixed).
@@ -101,7 +100,10 @@ impl Default for NewtonConfig {
             min_step_fraction: 1e-6,
             growth: 1.5,
             divergence_factor: 1e6,
-            linear_solver: LinearSolverConfig::default(),
+            // LU of the consistent (non-symmetric) tangent: quadratic convergence far from
+            // equilibrium and no breakdown on indefinite tangents (buckling, snap-through),
+            // where a Cholesky of the symmetric part fails (see docs/BENCHMARKS.md).
+            linear_solver: LinearSolverConfig { factorization: Factorization::Lu, ..LinearSolverConfig::default() },
             log_iterations: true,
         }
     }

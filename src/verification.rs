@@ -323,7 +323,11 @@ pub fn euler_buckling(elements: usize, interpolation: Interpolation) -> Result<C
         b.support(last, 2, 0.0);
         b.load(last, Vector3::new(-p, 0.0, 0.0), Vector3::zeros());
         let mut st = b.build()?;
-        let (state, _) = solve(&mut st, 1, None)?;
+        // Near the critical load the tangent of the straight state is singular by definition,
+        // while its (axial) equilibrium is well defined: skip the singularity check.
+        let mut config = NewtonConfig::default();
+        config.linear_solver.min_rcond = None;
+        let (state, _) = solve(&mut st, 1, Some(config))?;
         let (k, _) = st.free_tangent_dense(&state)?;
         let sym = (&k + k.transpose()) * 0.5;
         Ok(sym.symmetric_eigenvalues().min())
