@@ -1,0 +1,429 @@
+//! Step 2 of the network construction (MODEL.md §1): from the all-4 Voronoi network to the
+//! target valency distribution, by removing a matching of fibers (each removal turns two
+//! z = 4 nodes into z = 3) and adding fibers between nearby nodes (turning z = 4 nodes into
+//! z = 5, 6, ...). No node loses more than one fiber, so every valency stays ≥ 3.
+
+use rand::seq::SliceRandom;
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
+
+use super::io::{Fiber, Network, NetworkError};
+
+/// Target valency distribution: `fractions[k]` is the fraction of nodes with valency
+/// `min_valency + k`, renormalised to sum 1.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ValencyTarget {
+    /// Smallest valency of the distribution (3: no dangling ends).
+    pub min_valency: u32,
+    /// Relative frequencies, starting at `min_valency` (any positive scale).
+    pub fractions: Vec<f64>,
+}
+
+impl Default for ValencyTarget {
+    /// Nan 2018 as bionetgen encodes it: z = 3: 72 %, 4: 20 %, 5: 5.4 %, 6: 1.1 %,
+    /// renormalised (mean ≈ 3.35).
+    fn default() -> Self {
+        ValencyTarget {
+            min_valency: 3,
+            fractions: vec![0.72, 0.20, 0.054, 0.011],
+        }
+    }
+}
+
+impl ValencyTarget {
+    /// Normalised fractions (sum 1), as (valency, fraction).
+    pub fn normalised(&self) -> Vec<(u32, f64)> {
+        let s: f64 = self.fractions.iter().sum();
+        self.fractions
+            .iter()
+            .enumerate()
+            .map(|(k, f)| (self.min_valency + k as u32, f / s))
+            .collect()
+    }
+
+    /// Mean valency z̄ of the target.
+    pub fn mean(&self) -> f64 {
+        self.normalised().iter().map(|&(z, f)| z as f64 * f).sum()
+    }
+
+    /// Checks the domain: the Voronoi start has valency 4, one removal per node reaches 3,
+    /// so valencies must lie in 3..; fractions finite, non-negative, not all zero.
+    pub fn check(&self) -> Result<(), NetworkError> {
+        if self.min_valency < 3 {
+            return Err(NetworkError::Config(format!(
+                "valency target starts at {} but the generator builds valencies ≥ 3 only",
+                self.min_valency
+            )));
+        }
+        if self.fractions.is_empty()
+            || self.fractions.iter().any(|f| !f.is_finite() || *f < 0.0)
+            || self.fractions.iter().sum::<f64>() <= 0.0
+        {
+            return Err(NetworkError::Config(
+                "valency fractions must be finite, non-negative and not all zero".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Integer node counts per valency for `n` nodes (largest-remainder rounding), adjusted
+    /// for the two parities the construction needs: the number of z = 3 nodes is even (they
+    /// come in matched pairs) and the number of added fiber ends Σ (z−4)·c_z is even. Each
+    /// adjustment moves one node between neighbouring valencies, i.e. 1/n of the fractions.
+    pub fn counts(&self, n: usize) -> Vec<(u32, usize)> {
+        let norm = self.normalised();
+        let exact: Vec<f64> = norm.iter().map(|&(_, f)| f * n as f64).collect();
+        let mut c: Vec<usize> = exact.iter().map(|x| x.floor() as usize).collect();
+        let mut rest = n - c.iter().sum::<usize>();
+        let mut order: Vec<usize> = (0..c.len()).collect();
+        order.sort_by(|&i, &j| (exact[j] - exact[j].floor()).total_cmp(&(exact[i] - exact[i].floor())));
+        for &i in order.iter().cycle() {
+            if rest == 0 {
+                break;
+            }
+            c[i] += 1;
+            rest -= 1;
+        }
+        let idx = |z: u32| norm.iter().position(|&(zz, _)| zz == z);
+        // parity of the matched (z = 3) nodes: move one node between 3 and 4
+        if let Some(i3) = idx(3) {
+            if c[i3] % 2 == 1 {
+                match idx(4) {
+                    Some(i4) if exact[i3] < c[i3] as f64 || c[i3] == 0 => {
+                        c[i3] -= 1;
+                        c[i4] += 1;
+                    }
+                    Some(i4) if c[i4] > 0 => {
+                        c[i3] += 1;
+                        c[i4] -= 1;
+                    }
+                    _ => c[i3] -= 1, // no z = 4 class: the node goes to the next class up
+                }
+                if c.iter().sum::<usize>() < n {
+                    let i = idx(5).or(idx(4)).unwrap_or(c.len() - 1);
+                    c[i] += 1;
+                }
+            }
+        }
+        // parity of added ends: move one node between 5 and 4 (or 4 and 5)
+        let ends: usize = norm
+            .iter()
+            .zip(&c)
+            .filter(|((z, _), _)| *z > 4)
+            .map(|((z, _), &k)| (*z as usize - 4) * k)
+            .sum();
+        if ends % 2 == 1 {
+            if let (Some(i5), Some(i4)) = (idx(5), idx(4)) {
+                if exact[i5] < c[i5] as f64 && c[i5] > 0 {
+                    c[i5] -= 1;
+                    c[i4] += 1;
+                } else if c[i4] > 0 {
+                    c[i5] += 1;
+                    c[i4] -= 1;
+                } else {
+                    c[i5] -= 1;
+                    c[i4] += 1;
+                }
+            }
+        }
+        norm.iter().zip(c).map(|(&(z, _), k)| (z, k)).collect()
+    }
+}
+
+/// Turns an all-valency-4 network into one with exactly the valency counts of
+/// [`ValencyTarget::counts`]: removes a random matching of fibers over the z = 3 nodes and
+/// joins the spare ends of the z ≥ 5 nodes to their nearest partner (periodic minimum
+/// image), never farther than `max_length` (µm) and never doubling a fiber.
+pub fn adjust_valency(
+    net: &mut Network,
+    target: &ValencyTarget,
+    max_length: f64,
+    rng: &mut ChaCha8Rng,
+) -> Result<(), NetworkError> {
+    target.check()?;
+    let n = net.nodes.len();
+    if net.valency().iter().any(|&z| z != 4) {
+        return Err(NetworkError::Generation(
+            "valency adjustment starts from an all-4 (Voronoi) network".into(),
+        ));
+    }
+    let counts = target.counts(n);
+    let c3 = counts.iter().find(|c| c.0 == 3).map_or(0, |c| c.1);
+
+    // --- removal: a random near-perfect matching, then a random subset of c3/2 of its edges
+    let mut adj: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n]; // (neighbour, fiber)
+    for (i, f) in net.fibers.iter().enumerate() {
+        if f.a != f.b {
+            adj[f.a].push((f.b, i));
+            adj[f.b].push((f.a, i));
+        }
+    }
+    let matching = min_degree_matching(&adj, rng);
+    if 2 * matching.len() < c3 {
+        return Err(NetworkError::Generation(format!(
+            "found a matching over {} nodes, {c3} z = 3 nodes are needed",
+            2 * matching.len()
+        )));
+    }
+    let mut matching = matching;
+    matching.shuffle(rng);
+    let mut removed = vec![false; net.fibers.len()];
+    let mut lowered = vec![false; n];
+    for &fi in &matching[..c3 / 2] {
+        removed[fi] = true;
+        lowered[net.fibers[fi].a] = true;
+        lowered[net.fibers[fi].b] = true;
+    }
+    let mut fibers: Vec<Fiber> = net
+        .fibers
+        .iter()
+        .zip(&removed)
+        .filter(|(_, &r)| !r)
+        .map(|(f, _)| *f)
+        .collect();
+
+    // --- addition. A "hub" (target z > 5) joins its z − 4 nearest untouched pool nodes,
+    // which become z = 5; the z = 5 nodes still missing come as nearest pairs of untouched
+    // pool nodes. Partners are always drawn from the untouched z = 4 pool (≥ 20 % of the
+    // nodes for the default target), so they stay close: no straggler far apart at the end.
+    let mut pool: Vec<usize> = (0..n).filter(|&i| !lowered[i]).collect();
+    pool.shuffle(rng);
+    let mut hubs: Vec<(u32, usize)> = counts.iter().filter(|c| c.0 > 5).copied().collect();
+    hubs.sort_by(|a, b| b.0.cmp(&a.0)); // highest valency first
+    let c5 = counts.iter().find(|c| c.0 == 5).map_or(0, |c| c.1);
+    let fives_from_hubs: usize = hubs.iter().map(|&(z, k)| (z as usize - 4) * k).sum();
+    if fives_from_hubs > c5 {
+        return Err(NetworkError::Config(format!(
+            "valency target needs {fives_from_hubs} z = 5 partners of z > 5 nodes but only {c5} z = 5 nodes"
+        )));
+    }
+    let mut neighbours: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for f in &fibers {
+        neighbours[f.a].push(f.b);
+        neighbours[f.b].push(f.a);
+    }
+    let mut untouched = vec![false; n];
+    let mut grid = PeriodicGrid::new(net.box_size, pool.len().max(1));
+    for &u in &pool {
+        untouched[u] = true;
+        grid.insert(u, net.nodes[u]);
+    }
+    let mut cursor = 0usize;
+    let mut next_untouched = |untouched: &[bool]| -> Option<usize> {
+        while cursor < pool.len() {
+            let u = pool[cursor];
+            cursor += 1;
+            if untouched[u] {
+                return Some(u);
+            }
+        }
+        None
+    };
+    let mut jobs: Vec<u32> = Vec::new(); // extra fibers of each new hub/pair starter
+    for &(z, k) in &hubs {
+        jobs.extend(std::iter::repeat_n(z - 4, k));
+    }
+    jobs.extend(std::iter::repeat_n(1, (c5 - fives_from_hubs) / 2));
+    for extra in jobs {
+        let Some(u) = next_untouched(&untouched) else {
+            return Err(NetworkError::Generation("valency pool exhausted".into()));
+        };
+        untouched[u] = false;
+        grid.remove(u, net.nodes[u]);
+        for _ in 0..extra {
+            let found = grid.nearest(net.nodes[u], &net.nodes, max_length, |v| {
+                untouched[v] && !neighbours[u].contains(&v)
+            });
+            let Some((v, shift)) = found else {
+                return Err(NetworkError::Generation(format!(
+                    "no z = 4 partner within {max_length} µm for node {u}"
+                )));
+            };
+            fibers.push(Fiber { a: u, b: v, shift });
+            neighbours[u].push(v);
+            neighbours[v].push(u);
+            untouched[v] = false;
+            grid.remove(v, net.nodes[v]);
+        }
+    }
+    net.fibers = fibers;
+    Ok(())
+}
+
+/// A near-maximum matching by the minimum-degree heuristic (Karp–Sipser style): repeatedly
+/// match a node with the fewest unmatched neighbours to its neighbour with the fewest.
+/// Ties are broken by a random node priority, so the matching is random but reproducible.
+/// Returns the matched fibers.
+fn min_degree_matching(adj: &[Vec<(usize, usize)>], rng: &mut ChaCha8Rng) -> Vec<usize> {
+    let n = adj.len();
+    let prio: Vec<u64> = (0..n).map(|_| rng.random::<u64>()).collect();
+    let mut matched = vec![false; n];
+    let mut deg: Vec<usize> = adj.iter().map(|a| a.len()).collect();
+    let maxdeg = deg.iter().copied().max().unwrap_or(0);
+    // buckets of (priority, node) as binary heaps, lazily cleaned
+    let mut buckets: Vec<std::collections::BinaryHeap<(u64, usize)>> =
+        (0..=maxdeg).map(|_| std::collections::BinaryHeap::new()).collect();
+    for u in 0..n {
+        buckets[deg[u]].push((prio[u], u));
+    }
+    let mut out = Vec::new();
+    loop {
+        let mut pick = None;
+        for d in 1..=maxdeg {
+            while let Some(&(_, u)) = buckets[d].peek() {
+                if matched[u] || deg[u] != d {
+                    buckets[d].pop();
+                } else {
+                    pick = Some(u);
+                    break;
+                }
+            }
+            if pick.is_some() {
+                break;
+            }
+        }
+        let Some(u) = pick else { break };
+        let (v, fi) = adj[u]
+            .iter()
+            .filter(|(v, _)| !matched[*v])
+            .min_by_key(|(v, _)| (deg[*v], std::cmp::Reverse(prio[*v])))
+            .copied()
+            .expect("deg[u] > 0 means an unmatched neighbour exists");
+        matched[u] = true;
+        matched[v] = true;
+        out.push(fi);
+        for &w in &[u, v] {
+            for &(x, _) in &adj[w] {
+                if !matched[x] {
+                    deg[x] -= 1;
+                    buckets[deg[x]].push((prio[x], x));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Uniform periodic grid of node indices for nearest-neighbour queries (minimum image).
+pub(crate) struct PeriodicGrid {
+    box_size: [f64; 3],
+    dims: [usize; 3],
+    cell: [f64; 3],
+    cells: Vec<Vec<usize>>,
+}
+
+impl PeriodicGrid {
+    /// A grid with about one entry per cell for `expected` entries.
+    pub(crate) fn new(box_size: [f64; 3], expected: usize) -> Self {
+        let v: f64 = box_size.iter().product();
+        let h = (v / expected as f64).cbrt();
+        let dims: [usize; 3] = std::array::from_fn(|k| ((box_size[k] / h).floor() as usize).clamp(1, 256));
+        let cell = std::array::from_fn(|k| box_size[k] / dims[k] as f64);
+        PeriodicGrid {
+            box_size,
+            dims,
+            cell,
+            cells: vec![Vec::new(); dims[0] * dims[1] * dims[2]],
+        }
+    }
+
+    fn coords(&self, p: [f64; 3]) -> [usize; 3] {
+        std::array::from_fn(|k| ((p[k] / self.cell[k]).floor() as isize).rem_euclid(self.dims[k] as isize) as usize)
+    }
+
+    fn index(&self, c: [usize; 3]) -> usize {
+        (c[0] * self.dims[1] + c[1]) * self.dims[2] + c[2]
+    }
+
+    pub(crate) fn insert(&mut self, id: usize, p: [f64; 3]) {
+        let i = self.index(self.coords(p));
+        self.cells[i].push(id);
+    }
+
+    pub(crate) fn remove(&mut self, id: usize, p: [f64; 3]) {
+        let i = self.index(self.coords(p));
+        if let Some(k) = self.cells[i].iter().position(|&x| x == id) {
+            self.cells[i].swap_remove(k);
+        }
+    }
+
+    /// Nearest accepted entry within `max_dist` of `p` (minimum image), with the image shift
+    /// n such that x_v + L∘n is that nearest image. Ties go to the smaller index.
+    pub(crate) fn nearest(
+        &self,
+        p: [f64; 3],
+        pos: &[[f64; 3]],
+        max_dist: f64,
+        accept: impl Fn(usize) -> bool,
+    ) -> Option<(usize, [i32; 3])> {
+        let c = self.coords(p);
+        let hmin = self.cell.iter().copied().fold(f64::INFINITY, f64::min);
+        let rmax = self.dims.iter().copied().max().unwrap_or(1);
+        let mut best: Option<(f64, usize, [i32; 3])> = None;
+        for r in 0..=rmax as isize {
+            let r_eff: [isize; 3] = std::array::from_fn(|k| r.min(self.dims[k] as isize / 2 + 1));
+            for dx in -r_eff[0]..=r_eff[0] {
+                for dy in -r_eff[1]..=r_eff[1] {
+                    for dz in -r_eff[2]..=r_eff[2] {
+                        if dx.abs().max(dy.abs()).max(dz.abs()) != r {
+                            continue;
+                        }
+                        let cc = [
+                            (c[0] as isize + dx).rem_euclid(self.dims[0] as isize) as usize,
+                            (c[1] as isize + dy).rem_euclid(self.dims[1] as isize) as usize,
+                            (c[2] as isize + dz).rem_euclid(self.dims[2] as isize) as usize,
+                        ];
+                        for &v in &self.cells[self.index(cc)] {
+                            if !accept(v) {
+                                continue;
+                            }
+                            let q = pos[v];
+                            let mut d2 = 0.0;
+                            let mut sh = [0i32; 3];
+                            for k in 0..3 {
+                                let d = q[k] - p[k];
+                                let s = -(d / self.box_size[k]).round();
+                                sh[k] = s as i32;
+                                let dd = d + s * self.box_size[k];
+                                d2 += dd * dd;
+                            }
+                            let d = d2.sqrt();
+                            if d <= max_dist
+                                && best.is_none_or(|(bd, bv, _)| d < bd || (d == bd && v < bv))
+                            {
+                                best = Some((d, v, sh));
+                            }
+                        }
+                    }
+                }
+            }
+            // every unvisited cell is at least r·h away from p
+            let reach = r as f64 * hmin;
+            if best.is_some_and(|(bd, _, _)| bd <= reach) || reach > max_dist {
+                break;
+            }
+        }
+        best.map(|(_, v, s)| (v, s))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_hit_the_fractions_with_both_parities() {
+        let t = ValencyTarget::default();
+        for n in [1001usize, 5000, 5001, 74123] {
+            let c = t.counts(n);
+            assert_eq!(c.iter().map(|x| x.1).sum::<usize>(), n);
+            let c3 = c.iter().find(|x| x.0 == 3).unwrap().1;
+            assert_eq!(c3 % 2, 0);
+            let ends: usize = c.iter().filter(|x| x.0 > 4).map(|x| (x.0 as usize - 4) * x.1).sum();
+            assert_eq!(ends % 2, 0);
+            for ((z, k), (_, f)) in c.iter().zip(t.normalised()) {
+                assert!((*k as f64 / n as f64 - f).abs() <= 2.0 / n as f64, "z={z}");
+            }
+        }
+    }
+}
