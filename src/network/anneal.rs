@@ -2,8 +2,9 @@
 //! of the node positions at fixed connectivity.
 //!
 //! A move picks a random node and displaces it uniformly within a ball of radius δ. It is
-//! rejected outright if one of the node's fibers would become longer than the length cap
-//! (1/3 of the smallest box edge) or shorter than a floor (which keeps fibers of zero
+//! rejected outright if one of the node's fibers would grow beyond the length cap
+//! (1/3 of the smallest box edge; a fiber that starts above it, possible only in boxes a few
+//! cells wide, may only shrink) or become shorter than a floor (which keeps fibers of zero
 //! length out of the file). Otherwise it is accepted by Metropolis (Eq. A6) on
 //!
 //! E = w_l E^l + w_c E^c + w_ρ n_f (L_tot/L_target − 1)²,
@@ -193,6 +194,8 @@ pub struct AnnealOutcome {
     pub t0: f64,
     /// Mean uphill acceptance probability at T0 over the calibration moves.
     pub t0_uphill_acceptance: f64,
+    /// Fraction of uphill moves actually accepted during the first stage (paper: ≈ 0.5).
+    pub first_stage_uphill_acceptance: f64,
     /// Moves attempted.
     pub moves: u64,
     /// Moves accepted.
@@ -414,7 +417,8 @@ impl State {
                 v[k] = if end.sign > 0.0 { q[k] + img - p[k] } else { p[k] + img - q[k] };
             }
             let l = dot(v, v).sqrt();
-            if l > cfg.max_fiber_length || l < lmin {
+            // a fiber may not grow beyond the cap (one that starts above it may only shrink)
+            if (l > cfg.max_fiber_length && l > self.flen[f]) || l < lmin {
                 return None;
             }
             self.new_dir[i] = [v[0] / l, v[1] / l, v[2] / l];
@@ -535,12 +539,6 @@ pub fn anneal(
     let mut st = State::new(net, cfg)?;
     let mean_len = st.total_length / st.flen.len() as f64;
     let lmin = cfg.min_fiber_fraction * mean_len;
-    if let Some(i) = st.flen.iter().position(|&l| l > cfg.max_fiber_length) {
-        return Err(NetworkError::Generation(format!(
-            "fiber {i} is {} µm long, above the cap {} µm before annealing",
-            st.flen[i], cfg.max_fiber_length
-        )));
-    }
     let mut step = cfg.initial_step * mean_len;
     let (step_min, step_max) = (1e-3 * mean_len, 2.0 * mean_len);
 
@@ -587,6 +585,8 @@ pub fn anneal(
     let mut t = t0;
     let (mut moves, mut accepted, mut by_length, mut stages) = (0u64, 0u64, 0u64, 0u64);
     let mut frozen = 0u32;
+    let (mut up_tried, mut up_acc) = (0u64, 0u64);
+    let mut first_stage_uphill = 0.0;
     let stop = loop {
         let mut acc_stage = 0u64;
         let mut tried = 0u64;
@@ -611,6 +611,10 @@ pub fn anneal(
                 continue;
             };
             let ok = de <= 0.0 || rng.random::<f64>() < (-de / t).exp();
+            if stages == 0 && de > 0.0 {
+                up_tried += 1;
+                up_acc += ok as u64;
+            }
             if ok {
                 st.commit(u, p);
                 e += de;
@@ -618,6 +622,9 @@ pub fn anneal(
             }
         }
         if tried > 0 {
+            if stages == 0 {
+                first_stage_uphill = up_acc as f64 / up_tried.max(1) as f64;
+            }
             stages += 1;
             accepted += acc_stage;
             let rate = acc_stage as f64 / tried as f64;
@@ -676,6 +683,7 @@ pub fn anneal(
     Ok(AnnealOutcome {
         t0,
         t0_uphill_acceptance: t0_acc,
+        first_stage_uphill_acceptance: first_stage_uphill,
         moves,
         accepted,
         rejected_by_length: by_length,
@@ -688,6 +696,27 @@ pub fn anneal(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    use rand::SeedableRng;
+
+    #[test]
+    fn incremental_histograms_equal_a_rebuild_after_annealing() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut net = super::super::voronoi::periodic_voronoi([30.0; 3], 150, &mut rng).unwrap();
+        super::super::valency::adjust_valency(&mut net, &Default::default(), 10.0, &mut rng).unwrap();
+        let mut cfg = AnnealConfig::for_network(net.nodes.len(), net.box_size, net.total_length());
+        cfg.max_moves = 20_000;
+        cfg.moves_per_stage = 1000;
+        let out = anneal(&mut net, &cfg, &mut rng, None).unwrap();
+        assert!(out.accepted > 1000);
+        net.validate().unwrap();
+        let last = out.history.last().unwrap();
+        let st = State::new(&net, &cfg).unwrap();
+        // same counts ⇒ same energies (the wrap into the box moves lengths by round-off only)
+        assert!((st.hl.energy() - last.energy_length).abs() <= 1e-9 * last.energy_length);
+        assert!((st.hc.energy() - last.energy_cosine).abs() <= 1e-9 * last.energy_cosine);
+        assert!(last.energy < out.history[0].energy);
+    }
 
     #[test]
     fn pair_index_enumerates_the_triangle() {

@@ -233,6 +233,9 @@ pub struct GenerationReport {
     pub anneal: AnnealOutcome,
     /// Connectivity of the final network.
     pub connectivity: Connectivity,
+    /// Fibers longer than the cap (1/3 of the smallest box edge) in the final network; 0
+    /// unless the box is only a few Voronoi cells wide.
+    pub fibers_over_cap: usize,
     /// Wall time per phase (s): Voronoi, valency, annealing, total. Not written to files.
     pub seconds: [f64; 4],
     /// The seeds, targets and schedule actually used.
@@ -319,6 +322,9 @@ pub fn generate(
     net.validate()?;
     let final_ = summarise(&net, cfg, bins);
     let connectivity = descriptors::connectivity(&net);
+    let fibers_over_cap = (0..net.fibers.len())
+        .filter(|&i| net.fiber_length(i) > acfg.max_fiber_length)
+        .count();
     let report = GenerationReport {
         voronoi_seeds: n_seeds,
         nodes: n,
@@ -331,6 +337,7 @@ pub fn generate(
         final_,
         anneal: outcome,
         connectivity,
+        fibers_over_cap,
         seconds: [t_vor, t_val - t_vor, t_ann - t_val, t_start.elapsed().as_secs_f64()],
         config: cfg.clone(),
         anneal_config: acfg,

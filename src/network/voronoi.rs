@@ -78,7 +78,6 @@ pub fn voronoi_of_seeds(box_size: [f64; 3], seeds: &[[f64; 3]]) -> Result<Networ
             let verts = cell.vertices_global(xi);
             let fv = cell.face_vertices();
             let nbrs = cell.neighbors();
-            let normals = cell.normals();
             let nv = verts.len() / 3;
             // faces of each vertex, and each face's neighbour image shift
             let mut vfaces: Vec<Vec<usize>> = vec![Vec::new(); nv];
@@ -93,10 +92,10 @@ pub fn voronoi_of_seeds(box_size: [f64; 3], seeds: &[[f64; 3]]) -> Result<Networ
                 for &v in fverts {
                     vfaces[v as usize].push(f);
                 }
-                // The neighbour's image is the mirror of x_i in the face plane.
-                let nrm = [normals[3 * f], normals[3 * f + 1], normals[3 * f + 2]];
-                let v0 = fverts[0] as usize;
-                let dist: f64 = (0..3).map(|c| (verts[3 * v0 + c] - xi[c]) * nrm[c]).sum();
+                // The neighbour's image y = x_j + L∘s is the one whose bisector plane with
+                // x_i holds the face: |w − x_i| = |w − y| at every face vertex w. Tested over
+                // the 27 images around the face (the faces' normals are unreliable for tiny
+                // faces, and a small periodic box shows several images of one seed).
                 let j = nbrs[f];
                 if j < 0 || j as usize >= n {
                     return Err(NetworkError::Generation(format!(
@@ -104,9 +103,54 @@ pub fn voronoi_of_seeds(box_size: [f64; 3], seeds: &[[f64; 3]]) -> Result<Networ
                     )));
                 }
                 let xj = seeds[j as usize];
-                face_shift.push(std::array::from_fn(|c| {
-                    ((xi[c] + 2.0 * dist * nrm[c] - xj[c]) / box_size[c]).round() as i32
-                }));
+                let mut c = [0.0; 3];
+                for &v in fverts {
+                    for q in 0..3 {
+                        c[q] += verts[3 * v as usize + q] / k as f64;
+                    }
+                }
+                // first guess: the mirror of x_i in the face plane (Newell's normal)
+                let mut nrm = [0.0; 3];
+                for t in 0..k {
+                    let w0 = &verts[3 * fverts[t] as usize..3 * fverts[t] as usize + 3];
+                    let w1 = &verts[3 * fverts[(t + 1) % k] as usize..3 * fverts[(t + 1) % k] as usize + 3];
+                    nrm[0] += (w0[1] - w1[1]) * (w0[2] + w1[2]);
+                    nrm[1] += (w0[2] - w1[2]) * (w0[0] + w1[0]);
+                    nrm[2] += (w0[0] - w1[0]) * (w0[1] + w1[1]);
+                }
+                let nn = (nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2]).sqrt();
+                let dist: f64 = (0..3).map(|q| (c[q] - xi[q]) * nrm[q] / nn.max(f64::MIN_POSITIVE)).sum();
+                let base: [i32; 3] = std::array::from_fn(|q| {
+                    let y = xi[q] + 2.0 * dist * nrm[q] / nn.max(f64::MIN_POSITIVE);
+                    ((y - xj[q]) / box_size[q]).round() as i32
+                });
+                let mut best = (f64::INFINITY, base);
+                for dx in -1..=1 {
+                    for dy in -1..=1 {
+                        for dz in -1..=1 {
+                            let sh = [base[0] + dx, base[1] + dy, base[2] + dz];
+                            if j as usize == pid && sh == [0; 3] {
+                                continue; // x_i itself satisfies the test trivially
+                            }
+                            let y: [f64; 3] =
+                                std::array::from_fn(|q| xj[q] + box_size[q] * sh[q] as f64);
+                            let mut res = 0.0;
+                            for &v in fverts {
+                                let w = &verts[3 * v as usize..3 * v as usize + 3];
+                                let (mut di, mut dy2) = (0.0, 0.0);
+                                for q in 0..3 {
+                                    di += (w[q] - xi[q]) * (w[q] - xi[q]);
+                                    dy2 += (w[q] - y[q]) * (w[q] - y[q]);
+                                }
+                                res += (di - dy2) * (di - dy2);
+                            }
+                            if res < best.0 {
+                                best = (res, sh);
+                            }
+                        }
+                    }
+                }
+                face_shift.push(best.1);
                 p += k + 1;
                 f += 1;
             }
@@ -246,7 +290,7 @@ mod tests {
     use rand::SeedableRng;
 
     #[test]
-    fn periodic_voronoi_has_euler_consistent_counts() {
+    fn periodic_voronoi_is_four_valent_with_poisson_vertex_density() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let n = 300;
         let net = periodic_voronoi([10.0, 12.0, 9.0], n, &mut rng).unwrap();

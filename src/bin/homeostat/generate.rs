@@ -16,7 +16,7 @@ pub struct Args {
     #[arg(long, value_name = "UM", required_unless_present = "box_size")]
     edge: Option<f64>,
     /// Box edges L1,L2,L3 (µm).
-    #[arg(long = "box", value_name = "L1,L2,L3", value_delimiter = ',', num_args = 3)]
+    #[arg(long = "box", value_name = "L1,L2,L3", value_delimiter = ',')]
     box_size: Option<Vec<f64>>,
     /// Seed of the random streams (same seed, same file).
     #[arg(long, default_value_t = 1)]
@@ -44,7 +44,8 @@ pub struct Args {
 /// Runs the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let box_size = match (&args.box_size, args.edge) {
-        (Some(b), _) => [b[0], b[1], b[2]],
+        (Some(b), _) if b.len() == 3 => [b[0], b[1], b[2]],
+        (Some(b), _) => anyhow::bail!("--box needs three edges L1,L2,L3, got {}", b.len()),
         (None, Some(e)) => [e; 3],
         (None, None) => anyhow::bail!("give --edge or --box"),
     };
@@ -125,9 +126,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "connectivity     {} component(s), periodic rank {}",
         rep.connectivity.components, rep.connectivity.periodic_rank
     );
+    if rep.connectivity.components != 1 || rep.connectivity.periodic_rank != 3 {
+        eprintln!("warning: the network is not one periodic component spanning all three directions");
+    }
+    if rep.fibers_over_cap > 0 {
+        eprintln!("warning: {} fibers are longer than the cap (box only a few cells wide)", rep.fibers_over_cap);
+    }
     println!(
-        "annealing        T0 {:.3e}, {} moves, {} accepted, {} stages, stop: {:?}",
-        rep.anneal.t0, rep.anneal.moves, rep.anneal.accepted, rep.anneal.stages, rep.anneal.stop
+        "annealing        T0 {:.3e} (uphill acceptance in stage 1: {:.2}), {} moves, {} accepted, {} stages, stop: {:?}",
+        rep.anneal.t0, rep.anneal.first_stage_uphill_acceptance, rep.anneal.moves, rep.anneal.accepted, rep.anneal.stages, rep.anneal.stop
     );
     println!(
         "time             {:.2} s (Voronoi {:.2}, valency {:.2}, annealing {:.2})",

@@ -1,0 +1,197 @@
+//! Acceptance criteria of the generator (issue #4), measured on the output network with
+//! checks written here independently of the library's descriptor code: lengths and cosines
+//! from node positions and image shifts, the targets' CDFs from their formulas (Eq. A2 and
+//! the integral of Eq. A3), Eq. 1 by hand, union–find connectivity.
+
+use homeostat::network::{self, voronoi, GeneratorConfig, Network};
+use rand::SeedableRng;
+
+const D_UM: f64 = 0.18;
+const VC_ML_PER_G: f64 = 0.73;
+
+fn lognormal_cdf(l: f64) -> f64 {
+    0.5 + 0.5 * libm::erf((l.ln() + 0.3) / (std::f64::consts::SQRT_2 * 0.6008))
+}
+
+fn cosine_cdf(b: f64) -> f64 {
+    // ∫_{-1}^{β} Σ b_k (1−x)^{2k−1} dx, up to the constant C(−1) ≈ 7e-5 of the truncated series
+    let t = 1.0 - b;
+    1.0 - (0.6467 / 2.0 * t.powi(2) - 0.1267 / 4.0 * t.powi(4) + 0.0200 / 6.0 * t.powi(6))
+}
+
+fn ks(mut x: Vec<f64>, cdf: impl Fn(f64) -> f64) -> f64 {
+    x.sort_by(f64::total_cmp);
+    let n = x.len() as f64;
+    x.iter()
+        .enumerate()
+        .map(|(i, &v)| {
+            let c = cdf(v);
+            ((i + 1) as f64 / n - c).max(c - i as f64 / n)
+        })
+        .fold(0.0, f64::max)
+}
+
+/// n·ω², the unbinned Cramér–von Mises statistic Σ_k (C(x_(k)) − (k−½)/n)².
+fn cvm(mut x: Vec<f64>, cdf: impl Fn(f64) -> f64) -> f64 {
+    x.sort_by(f64::total_cmp);
+    let n = x.len() as f64;
+    x.iter().enumerate().map(|(k, &v)| (cdf(v) - (k as f64 + 0.5) / n).powi(2)).sum()
+}
+
+fn vectors(net: &Network) -> Vec<[f64; 3]> {
+    net.fibers
+        .iter()
+        .map(|f| {
+            let (a, b) = (net.nodes[f.a], net.nodes[f.b]);
+            std::array::from_fn(|k| b[k] + net.box_size[k] * f.shift[k] as f64 - a[k])
+        })
+        .collect()
+}
+
+fn norm(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+fn lengths_normalised(net: &Network) -> Vec<f64> {
+    let v: f64 = net.box_size.iter().product();
+    let s = (net.nodes.len() as f64 / v).cbrt();
+    vectors(net).into_iter().map(|x| norm(x) * s).collect()
+}
+
+fn cosines(net: &Network) -> Vec<f64> {
+    let mut dirs: Vec<Vec<[f64; 3]>> = vec![Vec::new(); net.nodes.len()];
+    for (f, v) in net.fibers.iter().zip(vectors(net)) {
+        let l = norm(v);
+        let u = [v[0] / l, v[1] / l, v[2] / l];
+        dirs[f.a].push(u);
+        dirs[f.b].push([-u[0], -u[1], -u[2]]);
+    }
+    let mut out = Vec::new();
+    for d in &dirs {
+        for i in 0..d.len() {
+            for j in i + 1..d.len() {
+                out.push(d[i][0] * d[j][0] + d[i][1] * d[j][1] + d[i][2] * d[j][2]);
+            }
+        }
+    }
+    out
+}
+
+fn components(net: &Network) -> usize {
+    let mut parent: Vec<usize> = (0..net.nodes.len()).collect();
+    fn find(p: &mut [usize], mut x: usize) -> usize {
+        while p[x] != x {
+            p[x] = p[p[x]];
+            x = p[x];
+        }
+        x
+    }
+    for f in &net.fibers {
+        let (a, b) = (find(&mut parent, f.a), find(&mut parent, f.b));
+        parent[a] = b;
+    }
+    (0..net.nodes.len()).filter(|&i| find(&mut parent, i) == i).count()
+}
+
+#[test]
+fn five_thousand_node_network_meets_every_criterion() {
+    // 1.5 mg/ml in a 100 µm cube: ≈ 5 000 nodes (MODEL.md §1 scaling: N ∝ V)
+    let cfg = GeneratorConfig::cube(1.5, 100.0, 2024);
+    let (net, rep) = network::generate(&cfg, None).unwrap();
+    let n = net.nodes.len();
+    assert!(n >= 4700, "{n} nodes");
+    assert_eq!(rep.nodes, n);
+
+    // distributions, unbinned, against the formulas
+    let l = lengths_normalised(&net);
+    let c = cosines(&net);
+    let ks_l = ks(l.clone(), lognormal_cdf);
+    let ks_c = ks(c.clone(), cosine_cdf);
+    assert!(ks_l <= 0.02, "KS length {ks_l}");
+    assert!(ks_c <= 0.02, "KS cosine {ks_c}");
+    assert!((ks_l - rep.final_.ks_length).abs() < 1e-9);
+
+    // valency fractions within 0.5 percentage points; no dangling ends
+    let mut z = vec![0usize; net.nodes.len()];
+    for f in &net.fibers {
+        z[f.a] += 1;
+        z[f.b] += 1;
+    }
+    assert!(z.iter().all(|&k| k >= 3));
+    let target = [0.72, 0.20, 0.054, 0.011];
+    let sum: f64 = target.iter().sum();
+    for (k, t) in target.iter().enumerate() {
+        let frac = z.iter().filter(|&&v| v == k + 3).count() as f64 / n as f64;
+        assert!((frac - t / sum).abs() <= 0.005, "z = {}: {frac} vs {}", k + 3, t / sum);
+    }
+    assert_eq!(z.iter().filter(|&&v| v > 6).count(), 0);
+
+    // concentration, Eq. 1 by hand, within 1 %
+    let ltot: f64 = vectors(&net).into_iter().map(norm).sum();
+    let rho = std::f64::consts::PI * D_UM * D_UM * ltot / (4.0 * 1e6) / VC_ML_PER_G * 1e3;
+    assert!((rho / 1.5 - 1.0).abs() <= 0.01, "ρ = {rho}");
+
+    // length cap L/3
+    assert!(vectors(&net).into_iter().all(|v| norm(v) <= 100.0 / 3.0));
+
+    // one connected component, spanning the periodic box in three directions
+    assert_eq!(components(&net), 1);
+    assert_eq!(rep.connectivity.components, 1);
+    assert_eq!(rep.connectivity.periodic_rank, 3);
+
+    // the energy falls by ≥ 100× from the Voronoi start: binned (the annealed quantity) and
+    // unbinned CvM on the regenerated Voronoi start
+    let e0 = rep.voronoi.energy_length + rep.voronoi.energy_cosine;
+    let e1 = rep.final_.energy_length + rep.final_.energy_cosine;
+    assert!(e0 / e1 >= 100.0, "binned energy ratio {}", e0 / e1);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed);
+    rng.set_stream(1);
+    let vor = voronoi::periodic_voronoi(cfg.box_size, rep.voronoi_seeds, &mut rng).unwrap();
+    assert_eq!(vor.nodes.len(), n, "same start as the generator");
+    let u0 = cvm(lengths_normalised(&vor), lognormal_cdf) + cvm(cosines(&vor), cosine_cdf);
+    let u1 = cvm(l, lognormal_cdf) + cvm(c, cosine_cdf);
+    assert!(u0 / u1 >= 100.0, "unbinned energy ratio {}", u0 / u1);
+
+    // T0 was calibrated to the paper's criterion: uphill moves accepted with p ≈ 0.5 at first
+    assert!((rep.anneal.t0_uphill_acceptance - 0.5).abs() < 1e-6);
+    let a = rep.anneal.first_stage_uphill_acceptance;
+    assert!((0.3..=0.7).contains(&a), "first-stage uphill acceptance {a}");
+
+    // the file round-trips
+    let back = Network::from_json_str(&net.to_json_string()).unwrap();
+    assert_eq!(back, net);
+}
+
+#[test]
+fn same_seed_same_bytes_whatever_the_thread_count() {
+    // ≈ 1 100 nodes
+    let cfg = GeneratorConfig::cube(1.5, 60.0, 77);
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| network::generate(&cfg, None).unwrap().0.to_json_string())
+    };
+    let one = run(1);
+    let two = run(2);
+    assert_eq!(one, two);
+    let other = network::generate(&GeneratorConfig { seed: 78, ..cfg.clone() }, None).unwrap().0;
+    assert_ne!(other.to_json_string(), one);
+}
+
+#[test]
+fn bad_configurations_are_errors_not_panics() {
+    for cfg in [
+        GeneratorConfig::cube(-1.0, 100.0, 1),
+        GeneratorConfig::cube(f64::NAN, 100.0, 1),
+        GeneratorConfig::cube(1.5, 0.0, 1),
+        GeneratorConfig::cube(1.5, 5.0, 1), // fewer than 8 seeds
+        GeneratorConfig {
+            valency: network::ValencyTarget { min_valency: 2, fractions: vec![0.5, 0.5] },
+            ..GeneratorConfig::cube(1.5, 60.0, 1)
+        },
+    ] {
+        assert!(matches!(network::generate(&cfg, None), Err(network::NetworkError::Config(_))));
+    }
+}
