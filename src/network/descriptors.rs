@@ -264,19 +264,36 @@ impl BinnedCvm {
             d += dm;
             if d != 0 {
                 let next = if k < len { events[k].0 as usize } else { self.counts.len() };
-                let df = d as f64;
-                for jj in j + 1..next {
-                    let m = self.counts[jj];
-                    if m > 0 {
-                        let m = m as f64;
-                        let s = self.before[jj] as f64 - self.nc[jj];
-                        // difference of cvm_term at s+df and s, in closed form
-                        total += m * df * (m + 1.0 + 2.0 * s + df);
-                    }
-                }
+                total += self.shift_delta(j + 1, next, d as f64);
             }
         }
         total / (self.n * self.n)
+    }
+
+    /// Energy change (×n²) of the bins lo..hi when M_{j−1} of each grows by `d`:
+    /// Σ_j [term(m_j, S_j + d) − term(m_j, S_j)] = d Σ m_j (m_j + 1 + 2 S_j) + d² Σ m_j.
+    /// Branch-free in four fixed lanes (vectorisable, same order every time: deterministic).
+    #[inline]
+    fn shift_delta(&self, lo: usize, hi: usize, d: f64) -> f64 {
+        let (m, b, c) = (&self.counts[lo..hi], &self.before[lo..hi], &self.nc[lo..hi]);
+        let mut a = [0.0f64; 4];
+        let mut w = [0.0f64; 4];
+        let n4 = m.len() / 4 * 4;
+        for i in (0..n4).step_by(4) {
+            for l in 0..4 {
+                let mm = m[i + l] as f64;
+                let s = b[i + l] as f64 - c[i + l];
+                a[l] += mm * (mm + 1.0 + 2.0 * s);
+                w[l] += mm;
+            }
+        }
+        for i in n4..m.len() {
+            let mm = m[i] as f64;
+            let s = b[i] as f64 - c[i];
+            a[0] += mm * (mm + 1.0 + 2.0 * s);
+            w[0] += mm;
+        }
+        d * ((a[0] + a[1]) + (a[2] + a[3])) + d * d * ((w[0] + w[1]) + (w[2] + w[3]))
     }
 
     /// Applies `events` (sorted by [`BinnedCvm::delta`]) to the histogram.
@@ -296,8 +313,9 @@ impl BinnedCvm {
             d += dm;
             if d != 0 {
                 let next = if k < len { events[k].0 as usize } else { self.counts.len() };
-                for jj in j + 1..next {
-                    self.before[jj] = (self.before[jj] as i64 + d) as u32;
+                let di = d as i32;
+                for x in &mut self.before[j + 1..next] {
+                    *x = x.wrapping_add_signed(di);
                 }
             }
         }
