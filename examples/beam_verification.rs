@@ -71,6 +71,6 @@ fn main() -> anyhow::Result<()> {
     let o = verification::objectivity(1.2 * PI + 0.3, 17)?;
     println!("\n### Objectivity (rigid rotation of {:.4} rad in 17 increments)\n\n{o:#?}", o.rotation_angle);
     let r = verification::newton_residual_sequence(20)?;
-    println!("\n### Newton residuals, last load step of the 45° bend\n\n{r:.3e?}");
+    println!("\n### Newton residuals, last load step of the 45° bend (20 load steps)\n\n{}", r.iter().map(|v| format!("{v:.3e}")).collect::<Vec<_>>().join(", "));
     Ok(())
 }

@@ -38,7 +38,6 @@ pub struct RveGeometry {
 
 impl RveGeometry {
     /// The geometry of a network file (its box, nodes and fibers).
-    #[cfg(any())] // TEMP until the network module lands
     pub fn from_network(network: &crate::network::Network) -> Self {
         Self {
             box_lengths: Vector3::from(network.box_size),

@@ -3,7 +3,7 @@
 use clap::{Parser, Subcommand};
 
 mod generate;
-// TEMP mod stress;
+mod stress;
 
 /// Homeostat: periodic RVE of collagen fibers and cells.
 #[derive(Parser)]
@@ -17,15 +17,15 @@ struct Cli {
 enum Command {
     /// Generate a periodic collagen network (paper §2.1, Appendix A1).
     Generate(generate::Args),
-    // TEMP/// Quasi-static homogenised stress (and tangent) of a network at a deformation gradient.
-    // TEMP Stress(stress::Args),
+    /// Quasi-static homogenised stress (and tangent) of a network at a deformation gradient.
+    Stress(stress::Args),
 }
 
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Generate(args) => generate::run(args),
-        // TEMP Command::Stress(args) => stress::run(args),
+        Command::Stress(args) => stress::run(args),
     };
     if let Err(e) = result {
         // One line on stderr, the causes chained.
