@@ -68,8 +68,14 @@ pub struct NewtonConfig {
     pub increment_rel: f64,
     /// Iterations per step before it is cut.
     pub max_iterations: usize,
-    /// Backtracking line search on ‖r‖ (halving, at most `max_line_search` times).
+    /// Backtracking line search on ‖r‖ (halving, at most `max_line_search` times), used when
+    /// the full Newton step fails to evaluate, is not finite, or multiplies ‖r‖ by more than
+    /// `line_search_growth`. A plain decrease test on ‖r‖ is not used: ‖r‖ mixes forces and
+    /// moments, and the full step of a beam under large end moments raises it ~10³-fold on the
+    /// way to quadratic convergence (the roll-up problem), where halving would crawl.
     pub line_search: bool,
+    /// See `line_search` (dimensionless factor).
+    pub line_search_growth: f64,
     /// Largest number of halvings in one line search.
     pub max_line_search: usize,
     /// Number of equal steps the path is first divided into.
@@ -95,6 +101,7 @@ impl Default for NewtonConfig {
             increment_rel: 1e-10,
             max_iterations: 25,
             line_search: true,
+            line_search_growth: 1e4,
             max_line_search: 8,
             initial_steps: 1,
             min_step_fraction: 1e-6,
@@ -415,7 +422,7 @@ impl NewtonSolver {
                 Ok(_) => norm(&self.trial_residual),
                 Err(_) => f64::INFINITY,
             };
-            if cfg.line_search && !(full_norm.is_finite() && (full_norm < rn || rn <= r_tol * 10.0)) {
+            if cfg.line_search && !(full_norm.is_finite() && (full_norm <= cfg.line_search_growth * rn || rn <= r_tol * 10.0)) {
                 accepted_full = false;
                 let mut found = false;
                 for _ in 0..cfg.max_line_search {
