@@ -25,3 +25,5 @@ pub mod network;
 pub mod newton;
 pub mod rotation;
 pub mod structure;
+pub mod fmi;
+pub mod host;

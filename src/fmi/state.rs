@@ -1,0 +1,424 @@
+//! FMU states (fmi2GetFMUstate & co.) and their versioned serialisation.
+//!
+//! A state is everything a restart needs: the instance's mode, times, parameters, inputs, last
+//! outputs and the model's own hidden state bytes. Serialised layout (little endian):
+//!
+//! | bytes | content |
+//! |---|---|
+//! | 8 | magic `HMSTFMU\0` |
+//! | 4 | format version (u32), currently [`FORMAT_VERSION`] |
+//! | 8 | payload length n (u64) |
+//! | n | payload |
+//! | 8 | FNV-1a 64 hash of the payload |
+//!
+//! Anything else (wrong magic, version, length, hash, or a payload that does not parse to the end)
+//! is rejected with an error; a state is never half-applied.
+
+use nalgebra::Matrix3;
+
+use super::instance::Mode;
+use super::model::StepInfo;
+use super::variables::{by_value_reference, ParameterValues, Role, Value, VarType};
+
+/// Magic bytes at the start of a serialised state.
+pub const MAGIC: &[u8; 8] = b"HMSTFMU\0";
+/// Version of the serialised layout.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Outputs of the last completed step (or of the initial state).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outputs {
+    /// First Piola–Kirchhoff stress, Pa.
+    pub p: Matrix3<f64>,
+    /// Cauchy stress, Pa.
+    pub sigma: Matrix3<f64>,
+    /// Strain-energy density, Pa.
+    pub energy_density: f64,
+    /// Work counters of the last step.
+    pub info: StepInfo,
+    /// Effect counts, one per [`super::model::EFFECT_COUNTERS`] entry.
+    pub counters: Vec<f64>,
+    /// The deformation gradient of the last step (I before the first step).
+    pub f: Matrix3<f64>,
+}
+
+impl Outputs {
+    /// Outputs of an instance without a model: zeros, F = I.
+    pub fn empty() -> Self {
+        Self {
+            p: Matrix3::zeros(),
+            sigma: Matrix3::zeros(),
+            energy_density: 0.0,
+            info: StepInfo::default(),
+            counters: vec![0.0; super::model::EFFECT_COUNTERS.len()],
+            f: Matrix3::identity(),
+        }
+    }
+}
+
+/// A complete FMU state.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FmuState {
+    /// Mode the instance was in.
+    pub mode: Mode,
+    /// Current communication time, s.
+    pub time: f64,
+    /// Start time from fmi2SetupExperiment, s.
+    pub start_time: f64,
+    /// Stop time, s, if defined.
+    pub stop_time: Option<f64>,
+    /// Last successful time (fmi2LastSuccessfulTime), s.
+    pub last_successful_time: f64,
+    /// Whether the last fmi2DoStep returned fmi2Discard.
+    pub discarded: bool,
+    /// Parameter values.
+    pub parameters: ParameterValues,
+    /// The 18 input values (F row-major, then E row-major).
+    pub inputs: [f64; 18],
+    /// Last outputs.
+    pub outputs: Outputs,
+    /// The model's state bytes, if a model was built.
+    pub model: Option<Vec<u8>>,
+}
+
+/// Why serialised bytes were rejected.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum StateError {
+    /// Shorter than header + hash.
+    #[error("serialized FMU state too short ({0} bytes)")]
+    TooShort(usize),
+    /// Wrong magic bytes.
+    #[error("not a Homeostat FMU state (bad magic)")]
+    Magic,
+    /// Unknown version.
+    #[error("unsupported FMU state format version {0} (this FMU reads version {FORMAT_VERSION})")]
+    Version(u32),
+    /// Length field disagrees with the buffer.
+    #[error("serialized FMU state length mismatch: header says {header} payload bytes, buffer holds {actual}")]
+    Length {
+        /// From the header.
+        header: u64,
+        /// Available.
+        actual: u64,
+    },
+    /// Hash mismatch: corrupted bytes.
+    #[error("serialized FMU state is corrupt (checksum mismatch)")]
+    Checksum,
+    /// Payload malformed.
+    #[error("serialized FMU state payload is malformed: {0}")]
+    Payload(String),
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+struct W(Vec<u8>);
+impl W {
+    fn u8(&mut self, x: u8) {
+        self.0.push(x);
+    }
+    fn u32(&mut self, x: u32) {
+        self.0.extend_from_slice(&x.to_le_bytes());
+    }
+    fn u64(&mut self, x: u64) {
+        self.0.extend_from_slice(&x.to_le_bytes());
+    }
+    fn f64(&mut self, x: f64) {
+        self.0.extend_from_slice(&x.to_le_bytes());
+    }
+    fn bytes(&mut self, b: &[u8]) {
+        self.u64(b.len() as u64);
+        self.0.extend_from_slice(b);
+    }
+    fn mat(&mut self, m: &Matrix3<f64>) {
+        for x in m.iter() {
+            self.f64(*x);
+        }
+    }
+}
+
+struct R<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+impl<'a> R<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], StateError> {
+        if self.b.len() - self.at < n {
+            return Err(StateError::Payload(format!("truncated at byte {}", self.at)));
+        }
+        let s = &self.b[self.at..self.at + n];
+        self.at += n;
+        Ok(s)
+    }
+    fn u8(&mut self) -> Result<u8, StateError> {
+        Ok(self.take(1)?[0])
+    }
+    fn u32(&mut self) -> Result<u32, StateError> {
+        Ok(u32::from_le_bytes(self.take(4)?.try_into().expect("4")))
+    }
+    fn u64(&mut self) -> Result<u64, StateError> {
+        Ok(u64::from_le_bytes(self.take(8)?.try_into().expect("8")))
+    }
+    fn f64(&mut self) -> Result<f64, StateError> {
+        Ok(f64::from_le_bytes(self.take(8)?.try_into().expect("8")))
+    }
+    fn bytes(&mut self) -> Result<&'a [u8], StateError> {
+        let n = self.u64()?;
+        let n = usize::try_from(n).map_err(|_| StateError::Payload("length overflow".into()))?;
+        self.take(n)
+    }
+    fn mat(&mut self) -> Result<Matrix3<f64>, StateError> {
+        let mut m = Matrix3::zeros();
+        for x in m.iter_mut() {
+            *x = self.f64()?;
+        }
+        Ok(m)
+    }
+    fn bool(&mut self) -> Result<bool, StateError> {
+        match self.u8()? {
+            0 => Ok(false),
+            1 => Ok(true),
+            x => Err(StateError::Payload(format!("bad boolean byte {x}"))),
+        }
+    }
+}
+
+fn mode_code(m: Mode) -> u8 {
+    match m {
+        Mode::Instantiated => 0,
+        Mode::InitializationMode => 1,
+        Mode::StepMode => 2,
+        Mode::Terminated => 3,
+        // States are only taken in the four modes above; these codes exist for completeness.
+        Mode::Error => 4,
+        Mode::Fatal => 5,
+    }
+}
+
+fn mode_from(c: u8) -> Result<Mode, StateError> {
+    Ok(match c {
+        0 => Mode::Instantiated,
+        1 => Mode::InitializationMode,
+        2 => Mode::StepMode,
+        3 => Mode::Terminated,
+        x => return Err(StateError::Payload(format!("mode code {x} cannot be restored"))),
+    })
+}
+
+impl FmuState {
+    /// The serialised bytes (layout in the module docs).
+    pub fn serialize(&self) -> Vec<u8> {
+        let mut w = W(Vec::new());
+        w.u8(mode_code(self.mode));
+        w.f64(self.time);
+        w.f64(self.start_time);
+        w.u8(self.stop_time.is_some() as u8);
+        w.f64(self.stop_time.unwrap_or(0.0));
+        w.f64(self.last_successful_time);
+        w.u8(self.discarded as u8);
+        let params: Vec<_> = super::variables::variables()
+            .iter()
+            .filter_map(|v| if let Role::Param(p) = v.role { Some((v.value_reference, p)) } else { None })
+            .collect();
+        w.u32(params.len() as u32);
+        for (vr, p) in params {
+            w.u32(vr);
+            match self.parameters.get(p) {
+                Value::Real(x) => {
+                    w.u8(0);
+                    w.f64(*x)
+                }
+                Value::Integer(x) => {
+                    w.u8(1);
+                    w.u32(*x as u32)
+                }
+                Value::Boolean(x) => {
+                    w.u8(2);
+                    w.u8(*x as u8)
+                }
+                Value::String(s) => {
+                    w.u8(3);
+                    w.bytes(s.as_bytes())
+                }
+            }
+        }
+        for x in &self.inputs {
+            w.f64(*x);
+        }
+        let o = &self.outputs;
+        w.mat(&o.f);
+        w.mat(&o.p);
+        w.mat(&o.sigma);
+        w.f64(o.energy_density);
+        w.u32(o.info.newton_iterations);
+        w.u32(o.info.step_cuts);
+        w.u32(o.info.internal_steps);
+        w.u32(o.counters.len() as u32);
+        for c in &o.counters {
+            w.f64(*c);
+        }
+        match &self.model {
+            Some(b) => {
+                w.u8(1);
+                w.bytes(b)
+            }
+            None => w.u8(0),
+        }
+        let payload = w.0;
+        let mut out = Vec::with_capacity(payload.len() + 28);
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+        out.extend_from_slice(&payload);
+        out.extend_from_slice(&fnv1a(&payload).to_le_bytes());
+        out
+    }
+
+    /// Parses serialised bytes, checking magic, version, length and checksum.
+    pub fn deserialize(bytes: &[u8]) -> Result<Self, StateError> {
+        if bytes.len() < 28 {
+            return Err(StateError::TooShort(bytes.len()));
+        }
+        if &bytes[..8] != MAGIC {
+            return Err(StateError::Magic);
+        }
+        let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4"));
+        if version != FORMAT_VERSION {
+            return Err(StateError::Version(version));
+        }
+        let n = u64::from_le_bytes(bytes[12..20].try_into().expect("8"));
+        let actual = (bytes.len() - 28) as u64;
+        if n != actual {
+            return Err(StateError::Length { header: n, actual });
+        }
+        let payload = &bytes[20..20 + n as usize];
+        let hash = u64::from_le_bytes(bytes[20 + n as usize..].try_into().expect("8"));
+        if hash != fnv1a(payload) {
+            return Err(StateError::Checksum);
+        }
+        let mut r = R { b: payload, at: 0 };
+        let mode = mode_from(r.u8()?)?;
+        let time = r.f64()?;
+        let start_time = r.f64()?;
+        let stop_defined = r.bool()?;
+        let stop = r.f64()?;
+        let last_successful_time = r.f64()?;
+        let discarded = r.bool()?;
+        let mut parameters = ParameterValues::start();
+        let np = r.u32()?;
+        for _ in 0..np {
+            let vr = r.u32()?;
+            let var = by_value_reference(vr).ok_or_else(|| StateError::Payload(format!("unknown parameter {vr}")))?;
+            let Role::Param(p) = var.role else {
+                return Err(StateError::Payload(format!("value reference {vr} is not a parameter")));
+            };
+            let value = match (r.u8()?, var.var_type) {
+                (0, VarType::Real) => Value::Real(r.f64()?),
+                (1, VarType::Integer) => Value::Integer(r.u32()? as i32),
+                (2, VarType::Boolean) => Value::Boolean(r.bool()?),
+                (3, VarType::String) => Value::String(
+                    String::from_utf8(r.bytes()?.to_vec()).map_err(|_| StateError::Payload("string not UTF-8".into()))?,
+                ),
+                (tag, _) => return Err(StateError::Payload(format!("parameter {} has wrong type tag {tag}", var.name))),
+            };
+            parameters.set(p, value);
+        }
+        let mut inputs = [0.0; 18];
+        for x in inputs.iter_mut() {
+            *x = r.f64()?;
+        }
+        let f = r.mat()?;
+        let p = r.mat()?;
+        let sigma = r.mat()?;
+        let energy_density = r.f64()?;
+        let info = StepInfo { newton_iterations: r.u32()?, step_cuts: r.u32()?, internal_steps: r.u32()? };
+        let nc = r.u32()? as usize;
+        if nc != super::model::EFFECT_COUNTERS.len() {
+            return Err(StateError::Payload(format!("{nc} counters, this FMU has {}", super::model::EFFECT_COUNTERS.len())));
+        }
+        let mut counters = Vec::with_capacity(nc);
+        for _ in 0..nc {
+            counters.push(r.f64()?);
+        }
+        let model = if r.bool()? { Some(r.bytes()?.to_vec()) } else { None };
+        if r.at != payload.len() {
+            return Err(StateError::Payload(format!("{} trailing bytes", payload.len() - r.at)));
+        }
+        Ok(Self {
+            mode,
+            time,
+            start_time,
+            stop_time: if stop_defined { Some(stop) } else { None },
+            last_successful_time,
+            discarded,
+            parameters,
+            inputs,
+            outputs: Outputs { p, sigma, energy_density, info, counters, f },
+            model,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fmi::variables::Param;
+
+    fn sample() -> FmuState {
+        let mut parameters = ParameterValues::start();
+        parameters.set(Param::Model, Value::String("neo-hookean".into()));
+        parameters.set(Param::Seed, Value::Integer(42));
+        let mut inputs = [0.0; 18];
+        inputs[0] = 1.1;
+        inputs[17] = -0.25;
+        let mut outputs = Outputs::empty();
+        outputs.p[(0, 1)] = 3.5;
+        outputs.counters[2] = 7.0;
+        FmuState {
+            mode: Mode::StepMode,
+            time: 0.3,
+            start_time: 0.0,
+            stop_time: Some(1.0),
+            last_successful_time: 0.3,
+            discarded: false,
+            parameters,
+            inputs,
+            outputs,
+            model: Some(vec![1, 2, 3]),
+        }
+    }
+
+    #[test]
+    fn round_trip_is_exact() {
+        let s = sample();
+        let b = s.serialize();
+        assert_eq!(FmuState::deserialize(&b).unwrap(), s);
+    }
+
+    #[test]
+    fn garbage_is_rejected() {
+        let b = sample().serialize();
+        assert_eq!(FmuState::deserialize(&b[..10]), Err(StateError::TooShort(10)));
+        let mut m = b.clone();
+        m[0] ^= 1;
+        assert_eq!(FmuState::deserialize(&m), Err(StateError::Magic));
+        let mut v = b.clone();
+        v[8] = 9;
+        assert_eq!(FmuState::deserialize(&v), Err(StateError::Version(9)));
+        let mut c = b.clone();
+        let mid = c.len() / 2;
+        c[mid] ^= 0x40;
+        assert_eq!(FmuState::deserialize(&c), Err(StateError::Checksum));
+        let mut l = b.clone();
+        l.push(0);
+        assert!(matches!(FmuState::deserialize(&l), Err(StateError::Length { .. })));
+        let noise: Vec<u8> = (0..200u32).map(|i| (i.wrapping_mul(2654435761) >> 13) as u8).collect();
+        assert!(FmuState::deserialize(&noise).is_err());
+    }
+}
