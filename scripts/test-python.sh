@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# The FMU tests through fmpy (an independent FMI 2.0 importer): builds the release library, packs
+# fmu/Homeostat.fmu, creates/updates the project-local venv (.venv: fmpy + pytest from PyPI) and
+# runs pytest. Tests with a custom logger run in their own pytest process, because fmpy's global
+# logger proxy crashes a process that mixes a custom logger with the default callbacks.
+# Exits non-zero on any failure; pytest's exit code 5 (no tests collected) counts as a failure.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+TARGET_DIR="${CARGO_TARGET_DIR:-target}"
+
+cargo build --release --lib --bin homeostat
+"$TARGET_DIR/release/homeostat" pack --output fmu/Homeostat.fmu --library "$TARGET_DIR/release/libhomeostat.so"
+./scripts/python-env.sh
+
+status=0
+run_pytest() {
+    local rc=0
+    .venv/bin/python -m pytest -q -p no:cacheprovider "$@" || rc=$?
+    if [ "$rc" -eq 5 ]; then
+        echo "pytest collected no tests in $*: failing" >&2
+        rc=1
+    fi
+    if [ "$rc" -ne 0 ]; then
+        status=1
+    fi
+}
+run_pytest tests/python/test_fmu_default_logger.py
+run_pytest tests/python/test_fmu_custom_logger.py
+exit "$status"

@@ -1,0 +1,238 @@
+//! `fmu-run`: a minimal FMI 2.0 co-simulation host. Unpacks an FMU to a temporary directory,
+//! checks that its binary exports all 34 fmi2 functions and that every named variable exists,
+//! instantiates, initialises, steps with inputs applied at the left end of each step, and prints
+//! the outputs as CSV on stdout. Any FMI status worse than fmi2Warning (including fmi2Discard)
+//! ends the run with a non-zero exit code and the FMU's logged messages on stderr.
+//!
+//! ```text
+//! fmu-run fmu/Homeostat.fmu --param model=neo-hookean --ramp 'F[1,1]=1:1.2' --stop-time 1 --step 0.1
+//! ```
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{anyhow, bail, Context, Result};
+use clap::Parser;
+use homeostat::host::description::BaseType;
+use homeostat::host::{Fmu, ModelDescription, ScalarVariable};
+
+/// Run an FMI 2.0 co-simulation FMU and print its outputs as CSV.
+#[derive(Parser, Debug)]
+#[command(name = "fmu-run", version, about)]
+struct Args {
+    /// The .fmu file.
+    fmu: PathBuf,
+    /// Set a parameter (or an input's initial value): NAME=VALUE. Repeatable.
+    #[arg(long = "param", value_name = "NAME=VALUE")]
+    params: Vec<String>,
+    /// Input table: CSV with a header `time,NAME,...`; linear interpolation in time, held
+    /// constant outside the table; values applied at the left end of each step.
+    #[arg(long, conflicts_with = "ramp")]
+    input: Option<PathBuf>,
+    /// Linear ramp of an input over [start, stop]: NAME=FROM:TO. Repeatable.
+    #[arg(long, value_name = "NAME=FROM:TO")]
+    ramp: Vec<String>,
+    /// Start time, s [default: the FMU's DefaultExperiment or 0].
+    #[arg(long)]
+    start_time: Option<f64>,
+    /// Stop time, s [default: the FMU's DefaultExperiment or 1].
+    #[arg(long)]
+    stop_time: Option<f64>,
+    /// Communication step, s [default: the FMU's DefaultExperiment or (stop - start)/100].
+    #[arg(long)]
+    step: Option<f64>,
+    /// Comma-separated outputs to print [default: all outputs].
+    #[arg(long, value_delimiter = ',')]
+    output: Vec<String>,
+    /// Turn on the FMU's debug logging (messages go to stderr).
+    #[arg(long)]
+    log: bool,
+}
+
+enum Inputs {
+    None,
+    Table { vrs: Vec<u32>, times: Vec<f64>, rows: Vec<Vec<f64>> },
+    Ramps(Vec<(u32, f64, f64)>),
+}
+
+fn variable<'a>(md: &'a ModelDescription, name: &str) -> Result<&'a ScalarVariable> {
+    md.variable(name).ok_or_else(|| anyhow!("the FMU has no variable named {name:?}"))
+}
+
+fn real_input(md: &ModelDescription, name: &str) -> Result<u32> {
+    let v = variable(md, name)?;
+    if v.causality() != "input" || v.base_type() != Some(BaseType::Real) {
+        bail!("{name} is not a Real input (causality {})", v.causality());
+    }
+    Ok(v.value_reference)
+}
+
+fn read_table(md: &ModelDescription, path: &PathBuf) -> Result<Inputs> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines().filter(|l| !l.trim().is_empty() && !l.starts_with('#'));
+    let header: Vec<String> = lines
+        .next()
+        .ok_or_else(|| anyhow!("{} is empty", path.display()))?
+        .split(',')
+        .map(|s| s.trim().trim_matches('"').to_string())
+        .collect();
+    if header.first().map(String::as_str) != Some("time") {
+        bail!("the first column of {} must be `time`", path.display());
+    }
+    let vrs = header[1..].iter().map(|n| real_input(md, n)).collect::<Result<Vec<_>>>()?;
+    let (mut times, mut rows) = (Vec::new(), Vec::new());
+    for (k, line) in lines.enumerate() {
+        let vals = line.split(',').map(|s| s.trim().parse::<f64>()).collect::<Result<Vec<_>, _>>()
+            .with_context(|| format!("{} data row {}", path.display(), k + 1))?;
+        if vals.len() != header.len() {
+            bail!("{} data row {} has {} columns, the header {}", path.display(), k + 1, vals.len(), header.len());
+        }
+        if let Some(&last) = times.last() {
+            if vals[0] < last {
+                bail!("{}: time must not decrease (row {})", path.display(), k + 1);
+            }
+        }
+        times.push(vals[0]);
+        rows.push(vals[1..].to_vec());
+    }
+    if times.is_empty() {
+        bail!("{} has no data rows", path.display());
+    }
+    Ok(Inputs::Table { vrs, times, rows })
+}
+
+impl Inputs {
+    fn at(&self, t: f64, start: f64, stop: f64) -> (Vec<u32>, Vec<f64>) {
+        match self {
+            Inputs::None => (vec![], vec![]),
+            Inputs::Ramps(r) => {
+                let s = if stop > start { ((t - start) / (stop - start)).clamp(0.0, 1.0) } else { 1.0 };
+                (r.iter().map(|x| x.0).collect(), r.iter().map(|&(_, a, b)| a + s * (b - a)).collect())
+            }
+            Inputs::Table { vrs, times, rows } => {
+                let k = times.partition_point(|&x| x <= t);
+                let vals = if k == 0 {
+                    rows[0].clone()
+                } else if k == times.len() {
+                    rows[k - 1].clone()
+                } else {
+                    let (t0, t1) = (times[k - 1], times[k]);
+                    let s = if t1 > t0 { (t - t0) / (t1 - t0) } else { 1.0 };
+                    rows[k - 1].iter().zip(&rows[k]).map(|(a, b)| a + s * (b - a)).collect()
+                };
+                (vrs.clone(), vals)
+            }
+        }
+    }
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let fmu = Fmu::open(&args.fmu).with_context(|| format!("opening {}", args.fmu.display()))?;
+    let md = &fmu.description;
+
+    // Parameters, checked against the description before anything is instantiated.
+    let mut settings = Vec::new();
+    for p in &args.params {
+        let (name, value) = p.split_once('=').ok_or_else(|| anyhow!("--param {p:?}: expected NAME=VALUE"))?;
+        let v = variable(md, name.trim())?;
+        if !matches!(v.causality(), "parameter" | "input") {
+            bail!("--param {name}: causality {} cannot be set", v.causality());
+        }
+        settings.push((v, value.to_string()));
+    }
+    let inputs = if let Some(path) = &args.input {
+        read_table(md, path)?
+    } else if !args.ramp.is_empty() {
+        let mut r = Vec::new();
+        for spec in &args.ramp {
+            let (name, range) = spec.split_once('=').ok_or_else(|| anyhow!("--ramp {spec:?}: expected NAME=FROM:TO"))?;
+            let (a, b) = range.split_once(':').ok_or_else(|| anyhow!("--ramp {spec:?}: expected FROM:TO"))?;
+            r.push((real_input(md, name.trim())?, a.trim().parse::<f64>()?, b.trim().parse::<f64>()?));
+        }
+        Inputs::Ramps(r)
+    } else {
+        Inputs::None
+    };
+    let outputs: Vec<&ScalarVariable> = if args.output.is_empty() {
+        md.with_causality("output").collect()
+    } else {
+        args.output.iter().map(|n| variable(md, n.trim())).collect::<Result<_>>()?
+    };
+    for o in &outputs {
+        if !matches!(o.base_type(), Some(BaseType::Real | BaseType::Integer)) {
+            bail!("output {} is not Real or Integer", o.name);
+        }
+    }
+    let de = md.default_experiment.as_ref();
+    let start = args.start_time.or(de.and_then(|d| d.start_time)).unwrap_or(0.0);
+    let stop = args.stop_time.or(de.and_then(|d| d.stop_time)).unwrap_or(1.0);
+    let step = args.step.or(de.and_then(|d| d.step_size)).unwrap_or((stop - start) / 100.0);
+    if !(stop > start && step > 0.0) {
+        bail!("need stop time > start time and step > 0 (got {start}, {stop}, {step})");
+    }
+
+    let mut slave = fmu.instantiate("fmu-run", args.log)?;
+    slave.setup_experiment(start, Some(stop))?;
+    for (v, value) in &settings {
+        let vr = [v.value_reference];
+        let bad = |e: &dyn std::fmt::Display| anyhow!("--param {}={value}: {e}", v.name);
+        match v.base_type() {
+            Some(BaseType::Real) => slave.set_real(&vr, &[value.trim().parse::<f64>().map_err(|e| bad(&e))?])?,
+            Some(BaseType::Integer) => slave.set_integer(&vr, &[value.trim().parse::<i32>().map_err(|e| bad(&e))?])?,
+            Some(BaseType::Boolean) => {
+                let b = match value.trim() {
+                    "true" | "1" => true,
+                    "false" | "0" => false,
+                    other => return Err(bad(&format!("{other:?} is not a boolean"))),
+                };
+                slave.set_boolean(&vr, &[b])?
+            }
+            Some(BaseType::String) => slave.set_string(&vr, &[value.as_str()])?,
+            None => bail!("{} has no type", v.name),
+        };
+    }
+    slave.enter_initialization_mode()?;
+    let (vrs, vals) = inputs.at(start, start, stop);
+    slave.set_real(&vrs, &vals)?;
+    slave.exit_initialization_mode()?;
+
+    let real_vrs: Vec<u32> = outputs.iter().filter(|o| o.base_type() == Some(BaseType::Real)).map(|o| o.value_reference).collect();
+    let int_vrs: Vec<u32> = outputs.iter().filter(|o| o.base_type() == Some(BaseType::Integer)).map(|o| o.value_reference).collect();
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::new(stdout.lock());
+    let header: Vec<&str> = std::iter::once("time").chain(outputs.iter().map(|o| o.name.as_str())).collect();
+    writeln!(out, "{}", header.join(","))?;
+    let mut row = |slave: &mut homeostat::host::Slave, t: f64, out: &mut dyn Write| -> Result<()> {
+        let r = slave.get_real(&real_vrs)?;
+        let i = slave.get_integer(&int_vrs)?;
+        let (mut ri, mut ii) = (r.iter(), i.iter());
+        let mut cells = vec![format!("{t}")];
+        for o in &outputs {
+            cells.push(match o.base_type() {
+                Some(BaseType::Real) => format!("{}", ri.next().expect("one per real output")),
+                _ => format!("{}", ii.next().expect("one per integer output")),
+            });
+        }
+        writeln!(out, "{}", cells.join(","))?;
+        Ok(())
+    };
+    row(&mut slave, start, &mut out)?;
+    let n = ((stop - start) / step - 1e-9).ceil().max(1.0) as u64;
+    for k in 0..n {
+        let t = start + k as f64 * step;
+        let h = if k + 1 == n { stop - t } else { step };
+        let (vrs, vals) = inputs.at(t, start, stop);
+        slave.set_real(&vrs, &vals)?;
+        slave.do_step(t, h)?;
+        row(&mut slave, t + h, &mut out)?;
+    }
+    out.flush()?;
+    slave.terminate()?;
+    for rec in slave.take_log() {
+        if rec.status >= 1 && !args.log {
+            eprintln!("{}: {}", rec.category, rec.message);
+        }
+    }
+    Ok(())
+}
