@@ -129,11 +129,11 @@ fn rollback_reproduces_outputs_bit_for_bit() {
     s.set_fmu_state(state).unwrap();
     let second = run(&mut s);
     assert_eq!(first, second);
-    // GetFMUstate reuses a non-NULL state
+    // GetFMUstate reuses a non-NULL state (overwriting it with the current state, here t = 0.1)
+    s.set_fmu_state(state).unwrap();
     let again = s.get_fmu_state(Some(state)).unwrap();
     assert_eq!(again, state);
     // serialised into another instance
-    s.set_fmu_state(state).unwrap();
     let bytes = s.serialize_fmu_state(state).unwrap();
     let mut other = neo_hookean("rollback-2", false);
     let st2 = other.deserialize_fmu_state(&bytes).unwrap();

@@ -45,13 +45,15 @@ def test_simulate_with_an_input_ramp_gives_ordered_finite_stresses(fmu_path):
     p11, p22, p33 = result["P[1,1]"], result["P[2,2]"], result["P[3,3]"]
     for name in result.dtype.names:
         assert np.all(np.isfinite(result[name])), name
-    assert p11[0] == 0.0
+    # the input is held over each step from its left end: the first step (from t = 0, F = I) is
+    # stress-free, and the stress lags the ramp by one step
+    assert p11[0] == 0.0 and p11[1] == 0.0
     # uniaxial stretch: tension grows along the stretch, lateral stress is smaller and equal
-    assert np.all(np.diff(p11) > 0)
-    assert np.all(p11[1:] > p22[1:]) and np.all(p22[1:] > 0)
+    assert np.all(np.diff(p11[1:]) > 0)
+    assert np.all(p11[2:] > p22[2:]) and np.all(p22[2:] > 0)
     assert np.allclose(p22, p33, rtol=1e-12, atol=0)
     assert np.all(result["P[1,2]"] == 0)
-    assert np.all(np.diff(result["strain_energy_density"]) > 0)
+    assert np.all(np.diff(result["strain_energy_density"][1:]) > 0)
     # inputs are applied at the left end of each step (held): the value at t = 1 is the stretch
     # fmpy interpolated at t = 0.9, i.e. 1.18
     lam = 1.18
