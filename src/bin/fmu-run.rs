@@ -41,8 +41,9 @@ struct Args {
     /// Communication step, s [default: the FMU's DefaultExperiment or (stop - start)/100].
     #[arg(long)]
     step: Option<f64>,
-    /// Comma-separated outputs to print [default: all outputs].
-    #[arg(long, value_delimiter = ',')]
+    /// Comma-separated outputs to print, e.g. 'P[1,1],sigma[2,2]' (commas inside brackets
+    /// belong to the name); repeatable [default: all outputs].
+    #[arg(long)]
     output: Vec<String>,
     /// Turn on the FMU's debug logging (messages go to stderr).
     #[arg(long)]
@@ -53,6 +54,25 @@ enum Inputs {
     None,
     Table { vrs: Vec<u32>, times: Vec<f64>, rows: Vec<Vec<f64>> },
     Ramps(Vec<(u32, f64, f64)>),
+}
+
+/// Splits at commas outside brackets: `P[1,1],P[2,2]` → [`P[1,1]`, `P[2,2]`].
+fn split_names(list: &str) -> Vec<String> {
+    let (mut out, mut cur, mut depth) = (Vec::new(), String::new(), 0i32);
+    for ch in list.chars() {
+        match ch {
+            '[' => depth += 1,
+            ']' => depth -= 1,
+            ',' if depth == 0 => {
+                out.push(std::mem::take(&mut cur));
+                continue;
+            }
+            _ => {}
+        }
+        cur.push(ch);
+    }
+    out.push(cur);
+    out.into_iter().map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect()
 }
 
 fn variable<'a>(md: &'a ModelDescription, name: &str) -> Result<&'a ScalarVariable> {
@@ -157,7 +177,7 @@ fn main() -> Result<()> {
     let outputs: Vec<&ScalarVariable> = if args.output.is_empty() {
         md.with_causality("output").collect()
     } else {
-        args.output.iter().map(|n| variable(md, n.trim())).collect::<Result<_>>()?
+        args.output.iter().flat_map(|l| split_names(l)).map(|n| variable(md, &n)).collect::<Result<_>>()?
     };
     for o in &outputs {
         if !matches!(o.base_type(), Some(BaseType::Real | BaseType::Integer)) {
