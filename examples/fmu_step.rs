@@ -26,7 +26,8 @@ fn open_fmu() -> (Option<tempfile::TempDir>, Fmu) {
         return (None, Fmu::open(std::path::Path::new(&path)).expect("open the FMU"));
     }
     let exe = std::env::current_exe().unwrap();
-    let so = exe.parent().unwrap().parent().unwrap().join("libhomeostat.so");
+    // target/release/examples/fmu_step → target/release/deps/libhomeostat.so, built with the rlib
+    let so = exe.parent().unwrap().parent().unwrap().join("deps").join("libhomeostat.so");
     let dir = tempfile::tempdir().unwrap();
     std::fs::create_dir_all(dir.path().join("binaries/linux64")).unwrap();
     std::fs::create_dir_all(dir.path().join("resources")).unwrap();
@@ -76,8 +77,9 @@ fn main() {
     for _ in 0..batches {
         let start = Instant::now();
         for k in 0..n {
+            // the same work as the FMU's step: the step and the outputs it reports (P, σ, W)
             m.do_step(&f_at(k), 0.0, 1e-3).unwrap();
-            sink += m.stress_pk1()[(0, 0)];
+            sink += m.stress_pk1()[(0, 0)] + m.stress_cauchy()[(0, 0)] + m.energy_density();
         }
         rust_times.push(start.elapsed().as_secs_f64() / n as f64);
     }
@@ -99,7 +101,7 @@ fn main() {
     println!("| quantity (neo-Hookean material point) | median |");
     println!("|---|---|");
     println!("| step through the FMU: SetReal(9 F) + fmi2DoStep + GetReal(9 P) | {:.3} µs |", median(fmu_times.clone()) * 1e6);
-    println!("| same step through the Rust API (MaterialPoint::do_step + stress_pk1) | {:.3} µs |", median(rust_times.clone()) * 1e6);
+    println!("| same step through the Rust API (MaterialPoint::do_step + P, σ, W) | {:.3} µs |", median(rust_times.clone()) * 1e6);
     println!("| ratio FMU / Rust (per batch, then median) | {:.1} |", median(ratios));
     println!("| instantiate + initialise + free (fmi2Instantiate … fmi2FreeInstance) | {:.1} µs |", median(inst_times) * 1e6);
     println!("| serialised FMU state | {} bytes (of which model state {} bytes) |", bytes.len(), model_bytes);

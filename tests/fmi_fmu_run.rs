@@ -9,7 +9,9 @@ use homeostat::fmi::pack::{pack, PackOptions};
 
 fn packed_fmu() -> (tempfile::TempDir, PathBuf) {
     let exe = std::env::current_exe().unwrap();
-    let so = exe.parent().unwrap().parent().unwrap().join("libhomeostat.so");
+    // the cdylib built together with the rlib this test links (deps/)
+    let so = exe.parent().unwrap().join("libhomeostat.so");
+    assert!(so.is_file(), "{}", so.display());
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("fmu").join("Homeostat.fmu");
     let report =

@@ -13,9 +13,9 @@ use homeostat::host::{Fmi2Library, Fmu, Slave};
 use nalgebra::Matrix3;
 
 fn cdylib() -> PathBuf {
+    // cargo builds the cdylib with the rlib the tests link, in the same deps/ directory
     let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().unwrap().parent().unwrap();
-    let so = dir.join("libhomeostat.so");
+    let so = exe.parent().unwrap().join("libhomeostat.so");
     assert!(so.is_file(), "{} not built (cargo builds the cdylib with the tests)", so.display());
     so
 }

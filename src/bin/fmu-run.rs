@@ -223,7 +223,7 @@ fn main() -> Result<()> {
     let mut out = std::io::BufWriter::new(stdout.lock());
     let header: Vec<&str> = std::iter::once("time").chain(outputs.iter().map(|o| o.name.as_str())).collect();
     writeln!(out, "{}", header.join(","))?;
-    let mut row = |slave: &mut homeostat::host::Slave, t: f64, out: &mut dyn Write| -> Result<()> {
+    let row = |slave: &mut homeostat::host::Slave, t: f64, out: &mut dyn Write| -> Result<()> {
         let r = slave.get_real(&real_vrs)?;
         let i = slave.get_integer(&int_vrs)?;
         let (mut ri, mut ii) = (r.iter(), i.iter());

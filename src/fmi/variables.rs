@@ -360,8 +360,19 @@ pub fn variables() -> &'static [Variable] {
 }
 
 /// The variable with value reference `vr` (value references are unique over all types here).
+/// O(1): hosts call this for every value of every fmi2Get/Set.
 pub fn by_value_reference(vr: u32) -> Option<&'static Variable> {
-    variables().iter().find(|v| v.value_reference == vr)
+    static INDEX: OnceLock<Vec<Option<u16>>> = OnceLock::new();
+    let index = INDEX.get_or_init(|| {
+        let max = variables().iter().map(|v| v.value_reference).max().unwrap_or(0) as usize;
+        let mut idx = vec![None; max + 1];
+        for (i, v) in variables().iter().enumerate() {
+            idx[v.value_reference as usize] = Some(i as u16);
+        }
+        idx
+    });
+    let i = (*index.get(vr as usize)?)?;
+    Some(&variables()[i as usize])
 }
 
 /// The variable called `name`.
