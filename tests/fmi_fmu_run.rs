@@ -50,6 +50,31 @@ fn fmu_run_prints_the_analytic_uniaxial_response() {
 }
 
 #[test]
+fn fmu_run_reads_an_input_table() {
+    let (dir, fmu) = packed_fmu();
+    let csv = dir.path().join("in.csv");
+    std::fs::write(&csv, "time,F[1,1],\"F[2,2]\"\n0,1,1\n0.5,1.1,0.95\n1,1.2,0.9\n").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_fmu-run"))
+        .arg(&fmu)
+        .args(["--param", "model=neo-hookean", "--input"])
+        .arg(&csv)
+        .args(["--stop-time", "1", "--step", "0.25", "--output", "P[1,1]", "--output", "P[2,2],P[3,3]"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    let csv = String::from_utf8(out.stdout).unwrap();
+    let rows: Vec<Vec<f64>> = csv.lines().skip(1).map(|l| l.split(',').map(|x| x.parse().unwrap()).collect()).collect();
+    // the step ending at 0.75 used the table interpolated at 0.5: F = diag(1.1, 0.95, 1)
+    let (a, b) = (1.1f64, 0.95f64);
+    let lnj = (a * b).ln();
+    let p11 = 1000.0 * (a - 1.0 / a) + 2000.0 * lnj / a;
+    let p22 = 1000.0 * (b - 1.0 / b) + 2000.0 * lnj / b;
+    assert!((rows[3][1] - p11).abs() < 1e-9 * p11.abs(), "{:?}", rows[3]);
+    assert!((rows[3][2] - p22).abs() < 1e-9 * p22.abs(), "{:?}", rows[3]);
+    assert!((rows[3][3] - 2000.0 * lnj).abs() < 1e-9 * p11.abs());
+}
+
+#[test]
 fn fmu_run_fails_on_an_fmi_error_with_the_message() {
     let (_dir, fmu) = packed_fmu();
     let out = Command::new(env!("CARGO_BIN_EXE_fmu-run"))

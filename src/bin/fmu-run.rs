@@ -90,11 +90,10 @@ fn real_input(md: &ModelDescription, name: &str) -> Result<u32> {
 fn read_table(md: &ModelDescription, path: &PathBuf) -> Result<Inputs> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut lines = text.lines().filter(|l| !l.trim().is_empty() && !l.starts_with('#'));
-    let header: Vec<String> = lines
-        .next()
-        .ok_or_else(|| anyhow!("{} is empty", path.display()))?
-        .split(',')
-        .map(|s| s.trim().trim_matches('"').to_string())
+    // Names like F[1,1] contain commas: split outside brackets (quotes are optional).
+    let header: Vec<String> = split_names(lines.next().ok_or_else(|| anyhow!("{} is empty", path.display()))?)
+        .into_iter()
+        .map(|s| s.trim_matches('"').to_string())
         .collect();
     if header.first().map(String::as_str) != Some("time") {
         bail!("the first column of {} must be `time`", path.display());

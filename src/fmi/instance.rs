@@ -175,7 +175,7 @@ pub fn stretch_from_green_lagrange(e: &Matrix3<f64>) -> Result<Matrix3<f64>, Str
     let c = Matrix3::identity() + (e + e.transpose());
     let eig = c.symmetric_eigen();
     let min = eig.eigenvalues.min();
-    if !(min > 0.0) {
+    if min.is_nan() || min <= 0.0 {
         return Err(format!("2E + I is not positive definite (smallest eigenvalue {min:e})"));
     }
     let q = eig.eigenvectors;
@@ -651,7 +651,7 @@ impl Instance {
                 }
             }
             let j = f.determinant();
-            if !(j > 0.0) {
+            if j.is_nan() || j <= 0.0 {
                 return Err(format!("det F = {j:e} ≤ 0 (F must preserve orientation)"));
             }
             Ok(f)

@@ -326,7 +326,8 @@ impl MaterialPoint for NeoHookean {
             return Err(ModelError::InvalidState("state saved with different μ, λ".into()));
         }
         let f = Matrix3::from_column_slice(&v[2..]);
-        if !(f.determinant() > 0.0) {
+        let j = f.determinant();
+        if j.is_nan() || j <= 0.0 {
             return Err(ModelError::InvalidState("saved F has det F ≤ 0".into()));
         }
         self.f = f;

@@ -13,7 +13,9 @@ use super::HostError;
 type C = fmi2Component;
 type Vr = *const fmi2ValueReference;
 
-/// The function table of a loaded FMU binary. The pointers are valid while `_lib` is loaded.
+/// The function table of a loaded FMU binary: each field is the fmi2 function of the same name in
+/// camel case (`do_step` = fmi2DoStep), with the FMI 2.0 signature. The pointers are valid while
+/// `_lib` is loaded.
 #[allow(missing_docs)]
 pub struct Fmi2Library {
     _lib: libloading::Library,
