@@ -2,5 +2,8 @@
 //! cannot define, used by the FMU importer in `src/host`.
 fn main() {
     println!("cargo:rerun-if-changed=csrc/logger.c");
-    cc::Build::new().file("csrc/logger.c").warnings(true).compile("homeostat_logger");
+    cc::Build::new()
+        .file("csrc/logger.c")
+        .warnings(true)
+        .compile("homeostat_logger");
 }

@@ -23,16 +23,30 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn open_fmu() -> (Option<tempfile::TempDir>, Fmu) {
     if let Some(path) = std::env::args().nth(1) {
-        return (None, Fmu::open(std::path::Path::new(&path)).expect("open the FMU"));
+        return (
+            None,
+            Fmu::open(std::path::Path::new(&path)).expect("open the FMU"),
+        );
     }
     let exe = std::env::current_exe().unwrap();
     // target/release/examples/fmu_step → target/release/deps/libhomeostat.so, built with the rlib
-    let so = exe.parent().unwrap().parent().unwrap().join("deps").join("libhomeostat.so");
+    let so = exe
+        .parent()
+        .unwrap()
+        .parent()
+        .unwrap()
+        .join("deps")
+        .join("libhomeostat.so");
     let dir = tempfile::tempdir().unwrap();
     std::fs::create_dir_all(dir.path().join("binaries/linux64")).unwrap();
     std::fs::create_dir_all(dir.path().join("resources")).unwrap();
-    std::fs::write(dir.path().join("modelDescription.xml"), model_description_xml()).unwrap();
-    std::fs::copy(&so, dir.path().join("binaries/linux64/homeostat.so")).expect("cargo build --release first");
+    std::fs::write(
+        dir.path().join("modelDescription.xml"),
+        model_description_xml(),
+    )
+    .unwrap();
+    std::fs::copy(&so, dir.path().join("binaries/linux64/homeostat.so"))
+        .expect("cargo build --release first");
     let fmu = Fmu::open_unpacked(dir.path()).unwrap();
     (Some(dir), fmu)
 }
@@ -49,9 +63,26 @@ fn slave(fmu: &Fmu, vr: &dyn Fn(&str) -> u32) -> Slave {
 fn main() {
     let (_dir, fmu) = open_fmu();
     let vr = |n: &str| fmu.description.variable(n).unwrap().value_reference;
-    let names = |p: &str| -> Vec<u32> { (1..=3).flat_map(|i| (1..=3).map(move |j| (i, j))).map(|(i, j)| vr(&format!("{p}[{i},{j}]"))).collect() };
+    let names = |p: &str| -> Vec<u32> {
+        (1..=3)
+            .flat_map(|i| (1..=3).map(move |j| (i, j)))
+            .map(|(i, j)| vr(&format!("{p}[{i},{j}]")))
+            .collect()
+    };
     let (fv, pv) = (names("F"), names("P"));
-    let f_at = |k: usize| Matrix3::new(1.0 + 1e-6 * (k % 1000) as f64, 0.01, 0.0, 0.0, 1.0, 0.02, 0.0, 0.0, 1.0);
+    let f_at = |k: usize| {
+        Matrix3::new(
+            1.0 + 1e-6 * (k % 1000) as f64,
+            0.01,
+            0.0,
+            0.0,
+            1.0,
+            0.02,
+            0.0,
+            0.0,
+            1.0,
+        )
+    };
     let (batches, n) = (21, 20_000);
 
     // through the FMU
@@ -83,7 +114,11 @@ fn main() {
         }
         rust_times.push(start.elapsed().as_secs_f64() / n as f64);
     }
-    let ratios: Vec<f64> = fmu_times.iter().zip(&rust_times).map(|(a, b)| a / b).collect();
+    let ratios: Vec<f64> = fmu_times
+        .iter()
+        .zip(&rust_times)
+        .map(|(a, b)| a / b)
+        .collect();
 
     // instantiation: fmi2Instantiate .. fmi2ExitInitializationMode .. fmi2FreeInstance
     let mut inst_times = Vec::new();
@@ -100,10 +135,26 @@ fn main() {
 
     println!("| quantity (neo-Hookean material point) | median |");
     println!("|---|---|");
-    println!("| step through the FMU: SetReal(9 F) + fmi2DoStep + GetReal(9 P) | {:.3} µs |", median(fmu_times.clone()) * 1e6);
-    println!("| same step through the Rust API (MaterialPoint::do_step + P, σ, W) | {:.3} µs |", median(rust_times.clone()) * 1e6);
-    println!("| ratio FMU / Rust (per batch, then median) | {:.1} |", median(ratios));
-    println!("| instantiate + initialise + free (fmi2Instantiate … fmi2FreeInstance) | {:.1} µs |", median(inst_times) * 1e6);
-    println!("| serialised FMU state | {} bytes (of which model state {} bytes) |", bytes.len(), model_bytes);
+    println!(
+        "| step through the FMU: SetReal(9 F) + fmi2DoStep + GetReal(9 P) | {:.3} µs |",
+        median(fmu_times.clone()) * 1e6
+    );
+    println!(
+        "| same step through the Rust API (MaterialPoint::do_step + P, σ, W) | {:.3} µs |",
+        median(rust_times.clone()) * 1e6
+    );
+    println!(
+        "| ratio FMU / Rust (per batch, then median) | {:.1} |",
+        median(ratios)
+    );
+    println!(
+        "| instantiate + initialise + free (fmi2Instantiate … fmi2FreeInstance) | {:.1} µs |",
+        median(inst_times) * 1e6
+    );
+    println!(
+        "| serialised FMU state | {} bytes (of which model state {} bytes) |",
+        bytes.len(),
+        model_bytes
+    );
     println!("\n({batches} batches of {n} steps; checksum {sink:.3})");
 }

@@ -52,7 +52,11 @@ struct Args {
 
 enum Inputs {
     None,
-    Table { vrs: Vec<u32>, times: Vec<f64>, rows: Vec<Vec<f64>> },
+    Table {
+        vrs: Vec<u32>,
+        times: Vec<f64>,
+        rows: Vec<Vec<f64>>,
+    },
     Ramps(Vec<(u32, f64, f64)>),
 }
 
@@ -72,11 +76,15 @@ fn split_names(list: &str) -> Vec<String> {
         cur.push(ch);
     }
     out.push(cur);
-    out.into_iter().map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect()
+    out.into_iter()
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .collect()
 }
 
 fn variable<'a>(md: &'a ModelDescription, name: &str) -> Result<&'a ScalarVariable> {
-    md.variable(name).ok_or_else(|| anyhow!("the FMU has no variable named {name:?}"))
+    md.variable(name)
+        .ok_or_else(|| anyhow!("the FMU has no variable named {name:?}"))
 }
 
 fn real_input(md: &ModelDescription, name: &str) -> Result<u32> {
@@ -88,23 +96,42 @@ fn real_input(md: &ModelDescription, name: &str) -> Result<u32> {
 }
 
 fn read_table(md: &ModelDescription, path: &PathBuf) -> Result<Inputs> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut lines = text.lines().filter(|l| !l.trim().is_empty() && !l.starts_with('#'));
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text
+        .lines()
+        .filter(|l| !l.trim().is_empty() && !l.starts_with('#'));
     // Names like F[1,1] contain commas: split outside brackets (quotes are optional).
-    let header: Vec<String> = split_names(lines.next().ok_or_else(|| anyhow!("{} is empty", path.display()))?)
-        .into_iter()
-        .map(|s| s.trim_matches('"').to_string())
-        .collect();
+    let header: Vec<String> = split_names(
+        lines
+            .next()
+            .ok_or_else(|| anyhow!("{} is empty", path.display()))?,
+    )
+    .into_iter()
+    .map(|s| s.trim_matches('"').to_string())
+    .collect();
     if header.first().map(String::as_str) != Some("time") {
         bail!("the first column of {} must be `time`", path.display());
     }
-    let vrs = header[1..].iter().map(|n| real_input(md, n)).collect::<Result<Vec<_>>>()?;
+    let vrs = header[1..]
+        .iter()
+        .map(|n| real_input(md, n))
+        .collect::<Result<Vec<_>>>()?;
     let (mut times, mut rows) = (Vec::new(), Vec::new());
     for (k, line) in lines.enumerate() {
-        let vals = line.split(',').map(|s| s.trim().parse::<f64>()).collect::<Result<Vec<_>, _>>()
+        let vals = line
+            .split(',')
+            .map(|s| s.trim().parse::<f64>())
+            .collect::<Result<Vec<_>, _>>()
             .with_context(|| format!("{} data row {}", path.display(), k + 1))?;
         if vals.len() != header.len() {
-            bail!("{} data row {} has {} columns, the header {}", path.display(), k + 1, vals.len(), header.len());
+            bail!(
+                "{} data row {} has {} columns, the header {}",
+                path.display(),
+                k + 1,
+                vals.len(),
+                header.len()
+            );
         }
         if let Some(&last) = times.last() {
             if vals[0] < last {
@@ -125,8 +152,15 @@ impl Inputs {
         match self {
             Inputs::None => (vec![], vec![]),
             Inputs::Ramps(r) => {
-                let s = if stop > start { ((t - start) / (stop - start)).clamp(0.0, 1.0) } else { 1.0 };
-                (r.iter().map(|x| x.0).collect(), r.iter().map(|&(_, a, b)| a + s * (b - a)).collect())
+                let s = if stop > start {
+                    ((t - start) / (stop - start)).clamp(0.0, 1.0)
+                } else {
+                    1.0
+                };
+                (
+                    r.iter().map(|x| x.0).collect(),
+                    r.iter().map(|&(_, a, b)| a + s * (b - a)).collect(),
+                )
             }
             Inputs::Table { vrs, times, rows } => {
                 let k = times.partition_point(|&x| x <= t);
@@ -137,7 +171,11 @@ impl Inputs {
                 } else {
                     let (t0, t1) = (times[k - 1], times[k]);
                     let s = if t1 > t0 { (t - t0) / (t1 - t0) } else { 1.0 };
-                    rows[k - 1].iter().zip(&rows[k]).map(|(a, b)| a + s * (b - a)).collect()
+                    rows[k - 1]
+                        .iter()
+                        .zip(&rows[k])
+                        .map(|(a, b)| a + s * (b - a))
+                        .collect()
                 };
                 (vrs.clone(), vals)
             }
@@ -153,7 +191,9 @@ fn main() -> Result<()> {
     // Parameters, checked against the description before anything is instantiated.
     let mut settings = Vec::new();
     for p in &args.params {
-        let (name, value) = p.split_once('=').ok_or_else(|| anyhow!("--param {p:?}: expected NAME=VALUE"))?;
+        let (name, value) = p
+            .split_once('=')
+            .ok_or_else(|| anyhow!("--param {p:?}: expected NAME=VALUE"))?;
         let v = variable(md, name.trim())?;
         if !matches!(v.causality(), "parameter" | "input") {
             bail!("--param {name}: causality {} cannot be set", v.causality());
@@ -165,9 +205,17 @@ fn main() -> Result<()> {
     } else if !args.ramp.is_empty() {
         let mut r = Vec::new();
         for spec in &args.ramp {
-            let (name, range) = spec.split_once('=').ok_or_else(|| anyhow!("--ramp {spec:?}: expected NAME=FROM:TO"))?;
-            let (a, b) = range.split_once(':').ok_or_else(|| anyhow!("--ramp {spec:?}: expected FROM:TO"))?;
-            r.push((real_input(md, name.trim())?, a.trim().parse::<f64>()?, b.trim().parse::<f64>()?));
+            let (name, range) = spec
+                .split_once('=')
+                .ok_or_else(|| anyhow!("--ramp {spec:?}: expected NAME=FROM:TO"))?;
+            let (a, b) = range
+                .split_once(':')
+                .ok_or_else(|| anyhow!("--ramp {spec:?}: expected FROM:TO"))?;
+            r.push((
+                real_input(md, name.trim())?,
+                a.trim().parse::<f64>()?,
+                b.trim().parse::<f64>()?,
+            ));
         }
         Inputs::Ramps(r)
     } else {
@@ -176,7 +224,11 @@ fn main() -> Result<()> {
     let outputs: Vec<&ScalarVariable> = if args.output.is_empty() {
         md.with_causality("output").collect()
     } else {
-        args.output.iter().flat_map(|l| split_names(l)).map(|n| variable(md, &n)).collect::<Result<_>>()?
+        args.output
+            .iter()
+            .flat_map(|l| split_names(l))
+            .map(|n| variable(md, &n))
+            .collect::<Result<_>>()?
     };
     for o in &outputs {
         if !matches!(o.base_type(), Some(BaseType::Real | BaseType::Integer)) {
@@ -184,9 +236,18 @@ fn main() -> Result<()> {
         }
     }
     let de = md.default_experiment.as_ref();
-    let start = args.start_time.or(de.and_then(|d| d.start_time)).unwrap_or(0.0);
-    let stop = args.stop_time.or(de.and_then(|d| d.stop_time)).unwrap_or(1.0);
-    let step = args.step.or(de.and_then(|d| d.step_size)).unwrap_or((stop - start) / 100.0);
+    let start = args
+        .start_time
+        .or(de.and_then(|d| d.start_time))
+        .unwrap_or(0.0);
+    let stop = args
+        .stop_time
+        .or(de.and_then(|d| d.stop_time))
+        .unwrap_or(1.0);
+    let step = args
+        .step
+        .or(de.and_then(|d| d.step_size))
+        .unwrap_or((stop - start) / 100.0);
     if !(stop > start && step > 0.0) {
         bail!("need stop time > start time and step > 0 (got {start}, {stop}, {step})");
     }
@@ -197,8 +258,12 @@ fn main() -> Result<()> {
         let vr = [v.value_reference];
         let bad = |e: &dyn std::fmt::Display| anyhow!("--param {}={value}: {e}", v.name);
         match v.base_type() {
-            Some(BaseType::Real) => slave.set_real(&vr, &[value.trim().parse::<f64>().map_err(|e| bad(&e))?])?,
-            Some(BaseType::Integer) => slave.set_integer(&vr, &[value.trim().parse::<i32>().map_err(|e| bad(&e))?])?,
+            Some(BaseType::Real) => {
+                slave.set_real(&vr, &[value.trim().parse::<f64>().map_err(|e| bad(&e))?])?
+            }
+            Some(BaseType::Integer) => {
+                slave.set_integer(&vr, &[value.trim().parse::<i32>().map_err(|e| bad(&e))?])?
+            }
             Some(BaseType::Boolean) => {
                 let b = match value.trim() {
                     "true" | "1" => true,
@@ -216,11 +281,21 @@ fn main() -> Result<()> {
     slave.set_real(&vrs, &vals)?;
     slave.exit_initialization_mode()?;
 
-    let real_vrs: Vec<u32> = outputs.iter().filter(|o| o.base_type() == Some(BaseType::Real)).map(|o| o.value_reference).collect();
-    let int_vrs: Vec<u32> = outputs.iter().filter(|o| o.base_type() == Some(BaseType::Integer)).map(|o| o.value_reference).collect();
+    let real_vrs: Vec<u32> = outputs
+        .iter()
+        .filter(|o| o.base_type() == Some(BaseType::Real))
+        .map(|o| o.value_reference)
+        .collect();
+    let int_vrs: Vec<u32> = outputs
+        .iter()
+        .filter(|o| o.base_type() == Some(BaseType::Integer))
+        .map(|o| o.value_reference)
+        .collect();
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
-    let header: Vec<&str> = std::iter::once("time").chain(outputs.iter().map(|o| o.name.as_str())).collect();
+    let header: Vec<&str> = std::iter::once("time")
+        .chain(outputs.iter().map(|o| o.name.as_str()))
+        .collect();
     writeln!(out, "{}", header.join(","))?;
     let row = |slave: &mut homeostat::host::Slave, t: f64, out: &mut dyn Write| -> Result<()> {
         let r = slave.get_real(&real_vrs)?;

@@ -25,7 +25,8 @@ use super::model::{factory_for, MaterialPoint, ModelFactory, ModelParameters, EF
 use super::state::{FmuState, Outputs};
 use super::uri;
 use super::variables::{
-    by_value_reference, variables, Causality, ParameterValues, Role, Start, Value, VarType, Variable, GUID, LOG_CATEGORIES,
+    by_value_reference, variables, Causality, ParameterValues, Role, Start, Value, VarType,
+    Variable, GUID, LOG_CATEGORIES,
 };
 
 /// The mode (state) of an instance in the FMI 2.0 co-simulation state machine.
@@ -130,10 +131,26 @@ pub struct Instance {
     discarded: bool,
 }
 
-const MODES_GET: &[Mode] = &[Mode::InitializationMode, Mode::StepMode, Mode::Terminated, Mode::Error];
+const MODES_GET: &[Mode] = &[
+    Mode::InitializationMode,
+    Mode::StepMode,
+    Mode::Terminated,
+    Mode::Error,
+];
 const MODES_SET: &[Mode] = &[Mode::Instantiated, Mode::InitializationMode, Mode::StepMode];
-const MODES_GET_STATE: &[Mode] = &[Mode::Instantiated, Mode::InitializationMode, Mode::StepMode, Mode::Terminated];
-const MODES_SET_STATE: &[Mode] = &[Mode::Instantiated, Mode::InitializationMode, Mode::StepMode, Mode::Terminated, Mode::Error];
+const MODES_GET_STATE: &[Mode] = &[
+    Mode::Instantiated,
+    Mode::InitializationMode,
+    Mode::StepMode,
+    Mode::Terminated,
+];
+const MODES_SET_STATE: &[Mode] = &[
+    Mode::Instantiated,
+    Mode::InitializationMode,
+    Mode::StepMode,
+    Mode::Terminated,
+    Mode::Error,
+];
 
 fn start_inputs() -> [f64; 18] {
     let mut x = [0.0; 18];
@@ -176,7 +193,9 @@ pub fn stretch_from_green_lagrange(e: &Matrix3<f64>) -> Result<Matrix3<f64>, Str
     let eig = c.symmetric_eigen();
     let min = eig.eigenvalues.min();
     if min.is_nan() || min <= 0.0 {
-        return Err(format!("2E + I is not positive definite (smallest eigenvalue {min:e})"));
+        return Err(format!(
+            "2E + I is not positive definite (smallest eigenvalue {min:e})"
+        ));
     }
     let q = eig.eigenvectors;
     let u = q * Matrix3::from_diagonal(&eig.eigenvalues.map(f64::sqrt)) * q.transpose();
@@ -200,7 +219,11 @@ pub fn stretch_variation(u: &Matrix3<f64>, de: &Matrix3<f64>) -> Matrix3<f64> {
 
 impl Instance {
     /// fmi2Instantiate: checks type, GUID and resource location, logging failures through `sink`.
-    pub fn instantiate(args: &InstantiateArgs<'_>, sink: LogSink, resolver: FactoryResolver) -> Option<Self> {
+    pub fn instantiate(
+        args: &InstantiateArgs<'_>,
+        sink: LogSink,
+        resolver: FactoryResolver,
+    ) -> Option<Self> {
         let fail = |msg: String| {
             sink(Status::Error, "logStatusError", &msg);
             None
@@ -212,7 +235,10 @@ impl Instance {
             ));
         }
         if args.guid != GUID {
-            return fail(format!("fmi2Instantiate: GUID {:?} does not match this FMU's {GUID}", args.guid));
+            return fail(format!(
+                "fmi2Instantiate: GUID {:?} does not match this FMU's {GUID}",
+                args.guid
+            ));
         }
         let resource_dir = match args.resource_location {
             None => None,
@@ -241,9 +267,15 @@ impl Instance {
             discarded: false,
         };
         match &inst.resource_dir {
-            None => inst.log(Status::Warning, "fmi2Instantiate: no resource location; scene presets cannot be resolved"),
+            None => inst.log(
+                Status::Warning,
+                "fmi2Instantiate: no resource location; scene presets cannot be resolved",
+            ),
             Some(d) if !d.is_dir() => {
-                let msg = format!("fmi2Instantiate: resource location {} is not a directory", d.display());
+                let msg = format!(
+                    "fmi2Instantiate: resource location {} is not a directory",
+                    d.display()
+                );
                 inst.log(Status::Warning, &msg)
             }
             Some(_) => {}
@@ -288,7 +320,11 @@ impl Instance {
     }
 
     fn category_enabled(&self, cat: &str) -> bool {
-        LOG_CATEGORIES.iter().position(|(n, _)| *n == cat).map(|i| self.categories[i]).unwrap_or(false)
+        LOG_CATEGORIES
+            .iter()
+            .position(|(n, _)| *n == cat)
+            .map(|i| self.categories[i])
+            .unwrap_or(false)
     }
 
     fn trace(&self, msg: impl FnOnce() -> String) {
@@ -325,7 +361,11 @@ impl Instance {
             return Ok(());
         }
         let list: Vec<String> = allowed.iter().map(|m| format!("{m:?}")).collect();
-        Err(self.reject(format!("{function} is not allowed in mode {:?} (allowed in: {})", self.mode, list.join(", "))))
+        Err(self.reject(format!(
+            "{function} is not allowed in mode {:?} (allowed in: {})",
+            self.mode,
+            list.join(", ")
+        )))
     }
 
     /// fmi2SetDebugLogging: with no categories all are switched; otherwise the listed ones.
@@ -343,7 +383,10 @@ impl Instance {
                 Some(i) => idx.push(i),
                 None => {
                     let known: Vec<&str> = LOG_CATEGORIES.iter().map(|(n, _)| *n).collect();
-                    return self.reject(format!("fmi2SetDebugLogging: unknown log category {c:?} (known: {})", known.join(", ")));
+                    return self.reject(format!(
+                        "fmi2SetDebugLogging: unknown log category {c:?} (known: {})",
+                        known.join(", ")
+                    ));
                 }
             }
         }
@@ -354,13 +397,24 @@ impl Instance {
     }
 
     /// fmi2SetupExperiment (tolerance is accepted and unused: the model has its own tolerances).
-    pub fn setup_experiment(&mut self, tolerance: Option<f64>, start: f64, stop: Option<f64>) -> Status {
-        self.trace(|| format!("fmi2SetupExperiment(tolerance = {tolerance:?}, start = {start}, stop = {stop:?})"));
+    pub fn setup_experiment(
+        &mut self,
+        tolerance: Option<f64>,
+        start: f64,
+        stop: Option<f64>,
+    ) -> Status {
+        self.trace(|| {
+            format!(
+                "fmi2SetupExperiment(tolerance = {tolerance:?}, start = {start}, stop = {stop:?})"
+            )
+        });
         if let Err(s) = self.check_mode("fmi2SetupExperiment", &[Mode::Instantiated]) {
             return s;
         }
         if !start.is_finite() {
-            return self.reject(format!("fmi2SetupExperiment: startTime = {start} is not finite"));
+            return self.reject(format!(
+                "fmi2SetupExperiment: startTime = {start} is not finite"
+            ));
         }
         if let Some(stop) = stop {
             if !(stop.is_finite() && stop >= start) {
@@ -369,7 +423,9 @@ impl Instance {
         }
         if let Some(t) = tolerance {
             if !(t.is_finite() && t > 0.0) {
-                return self.reject(format!("fmi2SetupExperiment: tolerance = {t} must be finite and > 0"));
+                return self.reject(format!(
+                    "fmi2SetupExperiment: tolerance = {t} must be finite and > 0"
+                ));
             }
         }
         self.start_time = start;
@@ -438,24 +494,36 @@ impl Instance {
     }
 
     fn ensure_model(&mut self) -> Result<(), String> {
-        let mp = self.parameters.to_model_parameters(self.resource_dir.clone())?;
+        let mp = self
+            .parameters
+            .to_model_parameters(self.resource_dir.clone())?;
         if self.model.is_some() && self.model_built_from.as_ref() == Some(&mp) {
             return Ok(());
         }
         let model = self.build_model(&mp)?;
         self.model = Some(model);
         self.model_built_from = Some(mp);
-        self.outputs = self.read_outputs(Matrix3::identity(), Default::default()).map_err(|e| format!("initial state: {e}"))?;
+        self.outputs = self
+            .read_outputs(Matrix3::identity(), Default::default())
+            .map_err(|e| format!("initial state: {e}"))?;
         Ok(())
     }
 
     fn build_model(&self, mp: &ModelParameters) -> Result<Box<dyn MaterialPoint>, String> {
-        let factory = (self.resolver)(&mp.model)
-            .ok_or_else(|| format!("unknown model {:?} (known: \"rve\", \"neo-hookean\")", mp.model))?;
+        let factory = (self.resolver)(&mp.model).ok_or_else(|| {
+            format!(
+                "unknown model {:?} (known: \"rve\", \"neo-hookean\")",
+                mp.model
+            )
+        })?;
         factory(mp).map_err(|e| e.to_string())
     }
 
-    fn read_outputs(&self, f: Matrix3<f64>, info: super::model::StepInfo) -> Result<Outputs, String> {
+    fn read_outputs(
+        &self,
+        f: Matrix3<f64>,
+        info: super::model::StepInfo,
+    ) -> Result<Outputs, String> {
         let m = self.model.as_ref().ok_or("no model")?;
         let p = m.stress_pk1();
         let sigma = m.stress_cauchy();
@@ -469,19 +537,31 @@ impl Instance {
                 counters[i] = value;
             }
         }
-        Ok(Outputs { p, sigma, energy_density, info, counters, f })
+        Ok(Outputs {
+            p,
+            sigma,
+            energy_density,
+            info,
+            counters,
+            f,
+        })
     }
 
     fn lookup(&self, function: &str, vr: u32, ty: VarType) -> Result<&'static Variable, Status> {
         match by_value_reference(vr) {
             Some(v) if v.var_type == ty => Ok(v),
-            Some(v) => Err(self.reject(format!("{function}: value reference {vr} ({}) is a {:?}, not a {ty:?}", v.name, v.var_type))),
+            Some(v) => Err(self.reject(format!(
+                "{function}: value reference {vr} ({}) is a {:?}, not a {ty:?}",
+                v.name, v.var_type
+            ))),
             None => Err(self.reject(format!("{function}: unknown value reference {vr}"))),
         }
     }
 
     fn needs_model_for(&mut self, function: &str, vars: &[&Variable]) -> Result<(), Status> {
-        if self.mode == Mode::InitializationMode && vars.iter().any(|v| v.causality == Causality::Output) {
+        if self.mode == Mode::InitializationMode
+            && vars.iter().any(|v| v.causality == Causality::Output)
+        {
             if let Err(msg) = self.ensure_model() {
                 return Err(self.enter_error(format!("{function}: {msg}")));
             }
@@ -497,7 +577,10 @@ impl Instance {
         read: impl Fn(&Self, &Variable) -> T,
     ) -> Result<Vec<T>, Status> {
         self.check_mode(function, MODES_GET)?;
-        let vars = vrs.iter().map(|&vr| self.lookup(function, vr, ty)).collect::<Result<Vec<_>, _>>()?;
+        let vars = vrs
+            .iter()
+            .map(|&vr| self.lookup(function, vr, ty))
+            .collect::<Result<Vec<_>, _>>()?;
         self.needs_model_for(function, &vars)?;
         Ok(vars.iter().map(|v| read(self, v)).collect())
     }
@@ -533,7 +616,9 @@ impl Instance {
                 Role::NewtonIterations => sat(s.outputs.info.newton_iterations),
                 Role::StepCuts => sat(s.outputs.info.step_cuts),
                 Role::InternalSteps => sat(s.outputs.info.internal_steps),
-                Role::Counter(n) => s.outputs.counters[n].round().clamp(0.0, i32::MAX as f64) as i32,
+                Role::Counter(n) => {
+                    s.outputs.counters[n].round().clamp(0.0, i32::MAX as f64) as i32
+                }
                 Role::Param(p) => match s.parameters.get(p) {
                     Value::Integer(x) => *x,
                     _ => 0,
@@ -552,9 +637,11 @@ impl Instance {
 
     /// fmi2GetBoolean.
     pub fn get_boolean(&mut self, vrs: &[u32], out: &mut [bool]) -> Status {
-        let r = self.get_values("fmi2GetBoolean", VarType::Boolean, vrs, |s, v| match v.role {
-            Role::Param(p) => matches!(s.parameters.get(p), Value::Boolean(true)),
-            _ => false,
+        let r = self.get_values("fmi2GetBoolean", VarType::Boolean, vrs, |s, v| {
+            match v.role {
+                Role::Param(p) => matches!(s.parameters.get(p), Value::Boolean(true)),
+                _ => false,
+            }
         });
         match r {
             Ok(v) => {
@@ -576,7 +663,13 @@ impl Instance {
         })
     }
 
-    fn set_values(&mut self, function: &str, ty: VarType, vrs: &[u32], values: Vec<Value>) -> Status {
+    fn set_values(
+        &mut self,
+        function: &str,
+        ty: VarType,
+        vrs: &[u32],
+        values: Vec<Value>,
+    ) -> Status {
         self.trace(|| format!("{function}({vrs:?}, {values:?})"));
         if let Err(s) = self.check_mode(function, MODES_SET) {
             return s;
@@ -620,22 +713,42 @@ impl Instance {
     /// fmi2SetReal: inputs any time before fmi2Terminate (validated in fmi2DoStep, since hosts set
     /// one value reference per call), parameters before fmi2ExitInitializationMode.
     pub fn set_real(&mut self, vrs: &[u32], values: &[f64]) -> Status {
-        self.set_values("fmi2SetReal", VarType::Real, vrs, values.iter().map(|x| Value::Real(*x)).collect())
+        self.set_values(
+            "fmi2SetReal",
+            VarType::Real,
+            vrs,
+            values.iter().map(|x| Value::Real(*x)).collect(),
+        )
     }
 
     /// fmi2SetInteger.
     pub fn set_integer(&mut self, vrs: &[u32], values: &[i32]) -> Status {
-        self.set_values("fmi2SetInteger", VarType::Integer, vrs, values.iter().map(|x| Value::Integer(*x)).collect())
+        self.set_values(
+            "fmi2SetInteger",
+            VarType::Integer,
+            vrs,
+            values.iter().map(|x| Value::Integer(*x)).collect(),
+        )
     }
 
     /// fmi2SetBoolean.
     pub fn set_boolean(&mut self, vrs: &[u32], values: &[bool]) -> Status {
-        self.set_values("fmi2SetBoolean", VarType::Boolean, vrs, values.iter().map(|x| Value::Boolean(*x)).collect())
+        self.set_values(
+            "fmi2SetBoolean",
+            VarType::Boolean,
+            vrs,
+            values.iter().map(|x| Value::Boolean(*x)).collect(),
+        )
     }
 
     /// fmi2SetString.
     pub fn set_string(&mut self, vrs: &[u32], values: &[String]) -> Status {
-        self.set_values("fmi2SetString", VarType::String, vrs, values.iter().map(|x| Value::String(x.clone())).collect())
+        self.set_values(
+            "fmi2SetString",
+            VarType::String,
+            vrs,
+            values.iter().map(|x| Value::String(x.clone())).collect(),
+        )
     }
 
     /// The deformation gradient the active inputs define: F itself, or U = √(2E + I).
@@ -647,7 +760,11 @@ impl Instance {
             let f = Matrix3::from_row_slice(&self.inputs[..9]);
             for (n, x) in self.inputs[..9].iter().enumerate() {
                 if !x.is_finite() {
-                    return Err(format!("input F[{},{}] = {x} is not finite", n / 3 + 1, n % 3 + 1));
+                    return Err(format!(
+                        "input F[{},{}] = {x} is not finite",
+                        n / 3 + 1,
+                        n % 3 + 1
+                    ));
                 }
             }
             let j = f.determinant();
@@ -676,12 +793,17 @@ impl Instance {
         }
         if let Some(stop) = self.stop_time {
             if t + h > stop + 1e-9 * stop.abs().max(1.0) {
-                return self.reject(format!("fmi2DoStep: t + h = {} is past the stop time {stop}", t + h));
+                return self.reject(format!(
+                    "fmi2DoStep: t + h = {} is past the stop time {stop}",
+                    t + h
+                ));
             }
         }
         let f = match self.input_deformation_gradient() {
             Ok(f) => f,
-            Err(msg) => return self.enter_error(format!("fmi2DoStep: {msg}; the step was not taken")),
+            Err(msg) => {
+                return self.enter_error(format!("fmi2DoStep: {msg}; the step was not taken"))
+            }
         };
         let Some(model) = self.model.as_mut() else {
             return self.enter_error("fmi2DoStep: no model (internal inconsistency)");
@@ -748,10 +870,15 @@ impl Instance {
 
     /// fmi2GetRealStatus: fmi2LastSuccessfulTime, s.
     pub fn get_real_status(&mut self, kind: Option<StatusKind>) -> Result<f64, Status> {
-        self.check_mode("fmi2GetRealStatus", &[Mode::StepMode, Mode::Terminated, Mode::Error])?;
+        self.check_mode(
+            "fmi2GetRealStatus",
+            &[Mode::StepMode, Mode::Terminated, Mode::Error],
+        )?;
         match kind {
             Some(StatusKind::LastSuccessfulTime) => Ok(self.last_successful_time),
-            k => Err(self.reject(format!("fmi2GetRealStatus: status kind {k:?} has no real value"))),
+            k => Err(self.reject(format!(
+                "fmi2GetRealStatus: status kind {k:?} has no real value"
+            ))),
         }
     }
 
@@ -763,10 +890,15 @@ impl Instance {
     /// fmi2GetBooleanStatus: fmi2Terminated is always false (after a discard the host may go on
     /// from the last successful time).
     pub fn get_boolean_status(&mut self, kind: Option<StatusKind>) -> Result<bool, Status> {
-        self.check_mode("fmi2GetBooleanStatus", &[Mode::StepMode, Mode::Terminated, Mode::Error])?;
+        self.check_mode(
+            "fmi2GetBooleanStatus",
+            &[Mode::StepMode, Mode::Terminated, Mode::Error],
+        )?;
         match kind {
             Some(StatusKind::Terminated) => Ok(false),
-            k => Err(self.reject(format!("fmi2GetBooleanStatus: status kind {k:?} has no boolean value"))),
+            k => Err(self.reject(format!(
+                "fmi2GetBooleanStatus: status kind {k:?} has no boolean value"
+            ))),
         }
     }
 
@@ -803,7 +935,10 @@ impl Instance {
             return st;
         }
         if !MODES_GET_STATE.contains(&s.mode) {
-            return self.reject(format!("fmi2SetFMUstate: a state in mode {:?} cannot be restored", s.mode));
+            return self.reject(format!(
+                "fmi2SetFMUstate: a state in mode {:?} cannot be restored",
+                s.mode
+            ));
         }
         let (model, built_from) = match &s.model {
             None => (None, None),
@@ -822,7 +957,10 @@ impl Instance {
                 } else {
                     let mut m = match self.build_model(&mp) {
                         Ok(m) => m,
-                        Err(msg) => return self.reject(format!("fmi2SetFMUstate: rebuilding the model: {msg}")),
+                        Err(msg) => {
+                            return self
+                                .reject(format!("fmi2SetFMUstate: rebuilding the model: {msg}"))
+                        }
                     };
                     if let Err(e) = m.restore_state(bytes) {
                         return self.reject(format!("fmi2SetFMUstate: {e}"));
@@ -863,7 +1001,13 @@ impl Instance {
     /// step (of the initial state before the first step). Unknowns: P[i,j] and sigma[i,j];
     /// knowns: the active inputs (F[i,j], or E[i,j] if strain_input; the chain rule through
     /// U = √(2E + I) uses the symmetric part of the seed).
-    pub fn directional_derivative(&mut self, unknowns: &[u32], knowns: &[u32], dv_known: &[f64], dv_unknown: &mut [f64]) -> Status {
+    pub fn directional_derivative(
+        &mut self,
+        unknowns: &[u32],
+        knowns: &[u32],
+        dv_known: &[f64],
+        dv_unknown: &mut [f64],
+    ) -> Status {
         const F: &str = "fmi2GetDirectionalDerivative";
         if let Err(s) = self.check_mode(F, &[Mode::StepMode]) {
             return s;
@@ -897,14 +1041,23 @@ impl Instance {
             };
             match v.role {
                 Role::P(..) | Role::Sigma(..) => roles.push(v.role),
-                _ => return self.reject(format!("{F}: unknown {} is not supported; unknowns must be P[i,j] or sigma[i,j]", v.name)),
+                _ => {
+                    return self.reject(format!(
+                        "{F}: unknown {} is not supported; unknowns must be P[i,j] or sigma[i,j]",
+                        v.name
+                    ))
+                }
             }
         }
         let Some(model) = self.model.as_ref() else {
             return self.reject(format!("{F}: no model"));
         };
         let f = self.outputs.f;
-        let df = if strain { stretch_variation(&f, &dx) } else { dx };
+        let df = if strain {
+            stretch_variation(&f, &dx)
+        } else {
+            dx
+        };
         let a = model.tangent();
         let mut dp = Matrix3::zeros();
         for i in 0..3 {
@@ -960,9 +1113,16 @@ mod tests {
         fn do_step(&mut self, f: &Matrix3<f64>, t: f64, h: f64) -> Result<StepInfo, ModelError> {
             self.0 = *f;
             if f[(0, 0)] > 2.0 {
-                return Err(ModelError::StepIncomplete { reached: t + 0.5 * h, reason: "Newton diverged".into() });
+                return Err(ModelError::StepIncomplete {
+                    reached: t + 0.5 * h,
+                    reason: "Newton diverged".into(),
+                });
             }
-            Ok(StepInfo { newton_iterations: 3, step_cuts: 0, internal_steps: 1 })
+            Ok(StepInfo {
+                newton_iterations: 3,
+                step_cuts: 0,
+                internal_steps: 1,
+            })
         }
         fn stress_pk1(&self) -> Matrix3<f64> {
             self.0 - Matrix3::identity()
@@ -977,7 +1137,10 @@ mod tests {
             Tangent::identity()
         }
         fn counters(&self) -> Vec<(String, f64)> {
-            vec![("crosslinkers.bound".into(), 5.0), ("not.declared".into(), 1.0)]
+            vec![
+                ("crosslinkers.bound".into(), 5.0),
+                ("not.declared".into(), 1.0),
+            ]
         }
         fn save_state(&self) -> Vec<u8> {
             self.0.iter().flat_map(|x| x.to_le_bytes()).collect()
@@ -986,7 +1149,10 @@ mod tests {
             if b.len() != 72 {
                 return Err(ModelError::InvalidState("len".into()));
             }
-            self.0 = Matrix3::from_iterator(b.chunks(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())));
+            self.0 = Matrix3::from_iterator(
+                b.chunks(8)
+                    .map(|c| f64::from_le_bytes(c.try_into().unwrap())),
+            );
             Ok(())
         }
     }
@@ -1041,7 +1207,11 @@ mod tests {
         i.enter_initialization_mode();
         assert_eq!(i.exit_initialization_mode(), Status::Error);
         assert_eq!(i.mode(), Mode::Error);
-        assert!(log.lock().unwrap().iter().any(|(_, _, m)| m.contains("RVE material point is not registered")));
+        assert!(log
+            .lock()
+            .unwrap()
+            .iter()
+            .any(|(_, _, m)| m.contains("RVE material point is not registered")));
         assert_eq!(i.reset(), Status::Ok);
         assert_eq!(i.mode(), Mode::Instantiated);
     }
@@ -1065,13 +1235,22 @@ mod tests {
         assert_eq!(i.set_integer(&[vr("F[1,1]")], &[1]), Status::Error);
         assert_eq!(i.set_real(&[99999], &[1.0]), Status::Error);
         assert_eq!(i.mode(), Mode::StepMode);
-        assert_eq!(i.do_step(0.5, 0.1), Status::Error, "wrong communication point");
+        assert_eq!(
+            i.do_step(0.5, 0.1),
+            Status::Error,
+            "wrong communication point"
+        );
         assert_eq!(i.do_step(0.0, 0.0), Status::Error, "h = 0");
         assert_eq!(i.mode(), Mode::StepMode);
         assert_eq!(i.do_step(0.0, 0.1), Status::Ok);
         assert_eq!(i.terminate(), Status::Ok);
         assert_eq!(i.do_step(0.1, 0.1), Status::Error);
-        let errors = log.lock().unwrap().iter().filter(|(s, _, _)| *s == Status::Error).count();
+        let errors = log
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|(s, _, _)| *s == Status::Error)
+            .count();
         assert!(errors >= 12, "every rejection is logged ({errors})");
     }
 
@@ -1093,7 +1272,11 @@ mod tests {
         assert_eq!(i.mode(), Mode::StepMode);
         i.set_real(&[f11], &[-1.0]);
         assert_eq!(i.do_step(0.1, 0.1), Status::Error);
-        assert!(log.lock().unwrap().iter().any(|(_, _, m)| m.contains("det F")));
+        assert!(log
+            .lock()
+            .unwrap()
+            .iter()
+            .any(|(_, _, m)| m.contains("det F")));
         assert_eq!(i.set_fmu_state(&s), Status::Ok);
         assert_eq!(i.do_step(0.1, 0.1), Status::Ok);
         let mut p2 = [0.0];
@@ -1108,8 +1291,14 @@ mod tests {
         i.set_debug_logging(true, &["logStatusDiscard"]);
         i.set_real(&[vr("F[1,1]")], &[3.0]);
         assert_eq!(i.do_step(0.0, 1.0), Status::Discard);
-        assert_eq!(i.get_real_status(Some(StatusKind::LastSuccessfulTime)), Ok(0.5));
-        assert_eq!(i.get_boolean_status(Some(StatusKind::Terminated)), Ok(false));
+        assert_eq!(
+            i.get_real_status(Some(StatusKind::LastSuccessfulTime)),
+            Ok(0.5)
+        );
+        assert_eq!(
+            i.get_boolean_status(Some(StatusKind::Terminated)),
+            Ok(false)
+        );
         assert_eq!(i.mode(), Mode::StepMode);
         let mut c = [0];
         i.get_integer(&[vr("crosslinkers.bound")], &mut c);
@@ -1121,7 +1310,13 @@ mod tests {
         let mut n = [0];
         i.get_integer(&[vr("newton_iterations")], &mut n);
         assert_eq!(n[0], 3);
-        assert!(log.lock().unwrap().iter().any(|(s, c, m)| *s == Status::Discard && c == "logStatusDiscard" && m.contains("0.5")));
+        assert!(log
+            .lock()
+            .unwrap()
+            .iter()
+            .any(|(s, c, m)| *s == Status::Discard
+                && c == "logStatusDiscard"
+                && m.contains("0.5")));
     }
 
     #[test]
@@ -1133,7 +1328,9 @@ mod tests {
         i.enter_initialization_mode();
         assert_eq!(i.exit_initialization_mode(), Status::Ok);
         let e = Matrix3::new(0.1, 0.02, 0.0, 0.02, -0.05, 0.03, 0.0, 0.03, 0.2);
-        let evrs: Vec<u32> = (0..9).map(|n| value_reference_of(Role::E(n / 3, n % 3))).collect();
+        let evrs: Vec<u32> = (0..9)
+            .map(|n| value_reference_of(Role::E(n / 3, n % 3)))
+            .collect();
         let vals: Vec<f64> = (0..9).map(|n| e[(n / 3, n % 3)]).collect();
         i.set_real(&evrs, &vals);
         assert_eq!(i.do_step(0.0, 0.1), Status::Ok);
@@ -1144,7 +1341,11 @@ mod tests {
         // not positive definite
         i.set_real(&[evrs[0]], &[-0.6]);
         assert_eq!(i.do_step(0.1, 0.1), Status::Error);
-        assert!(log.lock().unwrap().iter().any(|(_, _, m)| m.contains("positive definite")));
+        assert!(log
+            .lock()
+            .unwrap()
+            .iter()
+            .any(|(_, _, m)| m.contains("positive definite")));
     }
 
     #[test]
@@ -1170,7 +1371,10 @@ mod tests {
         assert_eq!(i.set_debug_logging(true, &["logCalls"]), Status::Ok);
         i.set_real(&[vr("F[1,1]")], &[1.0]);
         assert!(log.lock().unwrap().iter().any(|(_, c, _)| c == "logCalls"));
-        assert_eq!(i.set_debug_logging(true, &["noSuchCategory"]), Status::Error);
+        assert_eq!(
+            i.set_debug_logging(true, &["noSuchCategory"]),
+            Status::Error
+        );
         assert_eq!(i.set_debug_logging(false, &[]), Status::Ok);
         log.lock().unwrap().clear();
         i.set_real(&[vr("F[1,1]")], &[1.0]);

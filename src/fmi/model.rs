@@ -110,12 +110,30 @@ pub struct CounterSpec {
 /// Effect counts exposed as outputs. A model that does not run an effect reports nothing for it and
 /// the output reads 0.
 pub const EFFECT_COUNTERS: &[CounterSpec] = &[
-    CounterSpec { name: "crosslinkers.bound", description: "Fiber-fiber crosslinkers currently bound" },
-    CounterSpec { name: "crosslinkers.formed", description: "Crosslinkers formed during the last step" },
-    CounterSpec { name: "crosslinkers.broken", description: "Crosslinkers broken during the last step" },
-    CounterSpec { name: "cells.focal_adhesions", description: "Focal adhesions of all cells" },
-    CounterSpec { name: "cells.integrin_clusters", description: "Integrin clusters (stress fibers) of all cells" },
-    CounterSpec { name: "cells.bound_integrins", description: "Bound integrins of all cells" },
+    CounterSpec {
+        name: "crosslinkers.bound",
+        description: "Fiber-fiber crosslinkers currently bound",
+    },
+    CounterSpec {
+        name: "crosslinkers.formed",
+        description: "Crosslinkers formed during the last step",
+    },
+    CounterSpec {
+        name: "crosslinkers.broken",
+        description: "Crosslinkers broken during the last step",
+    },
+    CounterSpec {
+        name: "cells.focal_adhesions",
+        description: "Focal adhesions of all cells",
+    },
+    CounterSpec {
+        name: "cells.integrin_clusters",
+        description: "Integrin clusters (stress fibers) of all cells",
+    },
+    CounterSpec {
+        name: "cells.bound_integrins",
+        description: "Bound integrins of all cells",
+    },
 ];
 
 /// Everything a factory may use to build a model, from the FMU parameters (already range-checked by
@@ -162,7 +180,10 @@ impl ModelParameters {
                 None => {
                     return Err(ModelError::InvalidParameter {
                         name: name.into(),
-                        reason: format!("relative path {} but the host gave no resource location", path.display()),
+                        reason: format!(
+                            "relative path {} but the host gave no resource location",
+                            path.display()
+                        ),
                     })
                 }
             }
@@ -170,7 +191,10 @@ impl ModelParameters {
         if full.is_file() {
             Ok(full)
         } else {
-            Err(ModelError::InvalidParameter { name: name.into(), reason: format!("{} is not a file", full.display()) })
+            Err(ModelError::InvalidParameter {
+                name: name.into(),
+                reason: format!("{} is not a file", full.display()),
+            })
         }
     }
 
@@ -179,10 +203,17 @@ impl ModelParameters {
     pub fn scene_path(&self) -> Result<PathBuf, ModelError> {
         let s = self.scene.trim();
         if s.is_empty() {
-            return Err(ModelError::InvalidParameter { name: "scene".into(), reason: "empty".into() });
+            return Err(ModelError::InvalidParameter {
+                name: "scene".into(),
+                reason: "empty".into(),
+            });
         }
         let is_preset = !s.contains('/') && !s.contains('.');
-        let p = if is_preset { PathBuf::from("scenes").join(format!("{s}.toml")) } else { PathBuf::from(s) };
+        let p = if is_preset {
+            PathBuf::from("scenes").join(format!("{s}.toml"))
+        } else {
+            PathBuf::from(s)
+        };
         self.resolve_path("scene", &p)
     }
 }
@@ -203,8 +234,13 @@ pub fn rve_material_point(_p: &ModelParameters) -> Result<Box<dyn MaterialPoint>
 }
 
 /// Builds the neo-Hookean test model from `neo_hookean.mu` and `neo_hookean.lambda`.
-pub fn neo_hookean_material_point(p: &ModelParameters) -> Result<Box<dyn MaterialPoint>, ModelError> {
-    Ok(Box::new(NeoHookean::new(p.neo_hookean_mu, p.neo_hookean_lambda)?))
+pub fn neo_hookean_material_point(
+    p: &ModelParameters,
+) -> Result<Box<dyn MaterialPoint>, ModelError> {
+    Ok(Box::new(NeoHookean::new(
+        p.neo_hookean_mu,
+        p.neo_hookean_lambda,
+    )?))
 }
 
 /// The factory for a `model` parameter value, `None` for an unknown name.
@@ -236,7 +272,10 @@ impl NeoHookean {
     /// A neo-Hookean point in its reference state; requires μ > 0 and λ ≥ 0 (Pa), both finite.
     pub fn new(mu: f64, lambda: f64) -> Result<Self, ModelError> {
         if !(mu.is_finite() && mu > 0.0) {
-            return Err(ModelError::InvalidParameter { name: "neo_hookean.mu".into(), reason: format!("{mu} Pa, must be > 0") });
+            return Err(ModelError::InvalidParameter {
+                name: "neo_hookean.mu".into(),
+                reason: format!("{mu} Pa, must be > 0"),
+            });
         }
         if !(lambda.is_finite() && lambda >= 0.0) {
             return Err(ModelError::InvalidParameter {
@@ -244,7 +283,11 @@ impl NeoHookean {
                 reason: format!("{lambda} Pa, must be ≥ 0"),
             });
         }
-        Ok(Self { mu, lambda, f: Matrix3::identity() })
+        Ok(Self {
+            mu,
+            lambda,
+            f: Matrix3::identity(),
+        })
     }
 
     /// The deformation gradient of the last step (dimensionless).
@@ -264,10 +307,16 @@ impl MaterialPoint for NeoHookean {
     fn do_step(&mut self, f: &Matrix3<f64>, _t: f64, _h: f64) -> Result<StepInfo, ModelError> {
         let j = f.determinant();
         if !(j.is_finite() && j > 0.0) || f.iter().any(|x| !x.is_finite()) {
-            return Err(ModelError::InvalidInput(format!("det F = {j}, must be finite and > 0")));
+            return Err(ModelError::InvalidInput(format!(
+                "det F = {j}, must be finite and > 0"
+            )));
         }
         self.f = *f;
-        Ok(StepInfo { newton_iterations: 0, step_cuts: 0, internal_steps: 1 })
+        Ok(StepInfo {
+            newton_iterations: 0,
+            step_cuts: 0,
+            internal_steps: 1,
+        })
     }
 
     fn stress_pk1(&self) -> Matrix3<f64> {
@@ -296,7 +345,9 @@ impl MaterialPoint for NeoHookean {
                 for k in 0..3 {
                     for l in 0..3 {
                         let delta = if i == k && jj == l { self.mu } else { 0.0 };
-                        a[(3 * i + jj, 3 * k + l)] = delta + self.lambda * g[(jj, i)] * g[(l, k)] + c * g[(jj, k)] * g[(l, i)];
+                        a[(3 * i + jj, 3 * k + l)] = delta
+                            + self.lambda * g[(jj, i)] * g[(l, k)]
+                            + c * g[(jj, k)] * g[(l, i)];
                     }
                 }
             }
@@ -319,11 +370,18 @@ impl MaterialPoint for NeoHookean {
 
     fn restore_state(&mut self, bytes: &[u8]) -> Result<(), ModelError> {
         if bytes.len() != 8 + 11 * 8 || &bytes[..8] != NEO_HOOKEAN_MAGIC {
-            return Err(ModelError::InvalidState("not a neo-Hookean state (magic, version or length)".into()));
+            return Err(ModelError::InvalidState(
+                "not a neo-Hookean state (magic, version or length)".into(),
+            ));
         }
-        let v: Vec<f64> = bytes[8..].chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes"))).collect();
+        let v: Vec<f64> = bytes[8..]
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+            .collect();
         if v[0].to_bits() != self.mu.to_bits() || v[1].to_bits() != self.lambda.to_bits() {
-            return Err(ModelError::InvalidState("state saved with different μ, λ".into()));
+            return Err(ModelError::InvalidState(
+                "state saved with different μ, λ".into(),
+            ));
         }
         let f = Matrix3::from_column_slice(&v[2..]);
         let j = f.determinant();
@@ -368,7 +426,11 @@ mod tests {
                 e.do_step(&fp, 0.0, 1.0).unwrap();
                 let wm = e.energy_density();
                 let fd = (wp - wm) / (2.0 * eps);
-                assert!((fd - p[(k, l)]).abs() < 1e-5 * p.norm(), "dW/dF[{k},{l}] = {fd} vs P = {}", p[(k, l)]);
+                assert!(
+                    (fd - p[(k, l)]).abs() < 1e-5 * p.norm(),
+                    "dW/dF[{k},{l}] = {fd} vs P = {}",
+                    p[(k, l)]
+                );
             }
         }
     }
@@ -394,7 +456,11 @@ mod tests {
                 for i in 0..3 {
                     for jj in 0..3 {
                         let an = a[(3 * i + jj, 3 * k + l)];
-                        assert!((col[(i, jj)] - an).abs() < 1e-6 * a.norm(), "A[{i}{jj},{k}{l}] {an} vs fd {}", col[(i, jj)]);
+                        assert!(
+                            (col[(i, jj)] - an).abs() < 1e-6 * a.norm(),
+                            "A[{i}{jj},{k}{l}] {an} vs fd {}",
+                            col[(i, jj)]
+                        );
                     }
                 }
             }
@@ -424,7 +490,8 @@ mod tests {
         // σ = μ/J (B − I) + λ ln J / J I
         let j = f.determinant();
         let b = f * f.transpose();
-        let expect = (b - Matrix3::identity()) * (1000.0 / j) + Matrix3::identity() * (2000.0 * j.ln() / j);
+        let expect =
+            (b - Matrix3::identity()) * (1000.0 / j) + Matrix3::identity() * (2000.0 * j.ln() / j);
         assert!((s - expect).norm() < 1e-10 * s.norm());
     }
 
@@ -439,7 +506,9 @@ mod tests {
         assert!(n.restore_state(&bytes[1..]).is_err());
         let mut other = NeoHookean::new(999.0, 2000.0).unwrap();
         assert!(other.restore_state(&bytes).is_err());
-        assert!(m.do_step(&Matrix3::from_diagonal_element(-1.0), 0.0, 1.0).is_err());
+        assert!(m
+            .do_step(&Matrix3::from_diagonal_element(-1.0), 0.0, 1.0)
+            .is_err());
         assert!(NeoHookean::new(0.0, 1.0).is_err());
         assert!(NeoHookean::new(1.0, f64::NAN).is_err());
     }
@@ -447,7 +516,9 @@ mod tests {
     #[test]
     fn rve_is_not_claimed() {
         let f = factory_for("rve").unwrap();
-        let p = crate::fmi::variables::ParameterValues::start().to_model_parameters(None).unwrap();
+        let p = crate::fmi::variables::ParameterValues::start()
+            .to_model_parameters(None)
+            .unwrap();
         assert!(matches!(f(&p), Err(ModelError::NotAvailable(_))));
         assert!(factory_for("nonsense").is_none());
     }

@@ -57,7 +57,10 @@ pub enum PackError {
 }
 
 fn io<T>(path: &Path, r: std::io::Result<T>) -> Result<T, PackError> {
-    r.map_err(|source| PackError::Io { path: path.to_path_buf(), source })
+    r.map_err(|source| PackError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// All files under `dir` (recursively), sorted, as (path, path relative to `dir` with `/`).
@@ -74,7 +77,13 @@ fn files_under(dir: &Path) -> Result<Vec<(PathBuf, String)>, PackError> {
             if p.is_dir() {
                 stack.push(p);
             } else if p.is_file() {
-                let rel = p.strip_prefix(dir).expect("under dir").components().map(|c| c.as_os_str().to_string_lossy()).collect::<Vec<_>>().join("/");
+                let rel = p
+                    .strip_prefix(dir)
+                    .expect("under dir")
+                    .components()
+                    .map(|c| c.as_os_str().to_string_lossy())
+                    .collect::<Vec<_>>()
+                    .join("/");
                 out.push((p, rel));
             }
         }
@@ -94,10 +103,17 @@ pub fn pack(opts: &PackOptions) -> Result<PackReport, PackError> {
     }
     let library = io(&opts.library, fs::read(&opts.library))?;
     let doc_path = opts.root.join("docs").join("FMU.md");
-    let doc = if doc_path.is_file() { io(&doc_path, fs::read_to_string(&doc_path))? } else { String::from("# Homeostat FMU\n") };
+    let doc = if doc_path.is_file() {
+        io(&doc_path, fs::read_to_string(&doc_path))?
+    } else {
+        String::from("# Homeostat FMU\n")
+    };
 
     let mut entries: Vec<(String, Vec<u8>)> = vec![
-        ("modelDescription.xml".into(), model_description_xml().into_bytes()),
+        (
+            "modelDescription.xml".into(),
+            model_description_xml().into_bytes(),
+        ),
         (format!("binaries/linux64/{MODEL_IDENTIFIER}.so"), library),
     ];
     let mut resources = Vec::new();
@@ -110,7 +126,8 @@ pub fn pack(opts: &PackOptions) -> Result<PackReport, PackError> {
     if resources.is_empty() {
         resources.push((
             "resources/README".into(),
-            b"Scene presets (scenes/NAME.toml) and pre-generated networks of the Homeostat FMU.\n".to_vec(),
+            b"Scene presets (scenes/NAME.toml) and pre-generated networks of the Homeostat FMU.\n"
+                .to_vec(),
         ));
     }
     resources.sort_by(|a, b| a.0.cmp(&b.0));
@@ -134,12 +151,20 @@ pub fn pack(opts: &PackOptions) -> Result<PackReport, PackError> {
     let mut zip = zip::ZipWriter::new(file);
     let options = SimpleFileOptions::default().compression_method(zip::CompressionMethod::Deflated);
     for (name, data) in &entries {
-        let o = if name.ends_with(".so") { options.unix_permissions(0o755) } else { options.unix_permissions(0o644) };
+        let o = if name.ends_with(".so") {
+            options.unix_permissions(0o755)
+        } else {
+            options.unix_permissions(0o644)
+        };
         zip.start_file(name.as_str(), o)?;
         io(&tmp, zip.write_all(data))?;
     }
     zip.finish()?;
     io(&opts.output, fs::rename(&tmp, &opts.output))?;
     let bytes = io(&opts.output, fs::metadata(&opts.output))?.len();
-    Ok(PackReport { output: opts.output.clone(), entries: entries.into_iter().map(|e| e.0).collect(), bytes })
+    Ok(PackReport {
+        output: opts.output.clone(),
+        entries: entries.into_iter().map(|e| e.0).collect(),
+        bytes,
+    })
 }

@@ -62,8 +62,10 @@ pub fn resource_dir(location: &str) -> Result<PathBuf, UriError> {
     };
     // Query or fragment parts have no meaning for a directory.
     let path_part = path_part.split(['?', '#']).next().unwrap_or("").to_string();
-    let decoded =
-        percent_decode_str(&path_part).decode_utf8().map_err(|_| UriError::Encoding(location.into()))?.into_owned();
+    let decoded = percent_decode_str(&path_part)
+        .decode_utf8()
+        .map_err(|_| UriError::Encoding(location.into()))?
+        .into_owned();
     finish(decoded, location)
 }
 
@@ -81,7 +83,17 @@ fn finish(mut path: String, location: &str) -> Result<PathBuf, UriError> {
 /// would pass it.
 pub fn file_uri(dir: &std::path::Path) -> String {
     use percent_encoding::{utf8_percent_encode, AsciiSet, CONTROLS};
-    const PATH: &AsciiSet = &CONTROLS.add(b' ').add(b'"').add(b'#').add(b'%').add(b'<').add(b'>').add(b'?').add(b'`').add(b'{').add(b'}');
+    const PATH: &AsciiSet = &CONTROLS
+        .add(b' ')
+        .add(b'"')
+        .add(b'#')
+        .add(b'%')
+        .add(b'<')
+        .add(b'>')
+        .add(b'?')
+        .add(b'`')
+        .add(b'{')
+        .add(b'}');
     let s = dir.to_string_lossy();
     let mut uri = format!("file://{}", utf8_percent_encode(&s, PATH));
     if !uri.ends_with('/') {
@@ -110,17 +122,35 @@ mod tests {
             assert_eq!(resource_dir(form).unwrap(), want, "{form}");
         }
         assert_eq!(resource_dir("file:///").unwrap(), PathBuf::from("/"));
-        assert_eq!(resource_dir("file:///a/%C3%A9").unwrap(), PathBuf::from("/a/é"));
+        assert_eq!(
+            resource_dir("file:///a/%C3%A9").unwrap(),
+            PathBuf::from("/a/é")
+        );
     }
 
     #[test]
     fn refusals() {
         assert_eq!(resource_dir(""), Err(UriError::Empty));
-        assert!(matches!(resource_dir("http://x/y"), Err(UriError::Scheme(_))));
-        assert!(matches!(resource_dir("file://server/share"), Err(UriError::RemoteHost(_))));
-        assert!(matches!(resource_dir("relative/dir"), Err(UriError::NotAbsolute(_))));
-        assert!(matches!(resource_dir("file:relative"), Err(UriError::NotAbsolute(_))));
-        assert!(matches!(resource_dir("file:///a/%FF"), Err(UriError::Encoding(_))));
+        assert!(matches!(
+            resource_dir("http://x/y"),
+            Err(UriError::Scheme(_))
+        ));
+        assert!(matches!(
+            resource_dir("file://server/share"),
+            Err(UriError::RemoteHost(_))
+        ));
+        assert!(matches!(
+            resource_dir("relative/dir"),
+            Err(UriError::NotAbsolute(_))
+        ));
+        assert!(matches!(
+            resource_dir("file:relative"),
+            Err(UriError::NotAbsolute(_))
+        ));
+        assert!(matches!(
+            resource_dir("file:///a/%FF"),
+            Err(UriError::Encoding(_))
+        ));
     }
 
     #[test]

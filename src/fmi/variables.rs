@@ -161,13 +161,32 @@ pub const MODEL_IDENTIFIER: &str = "homeostat";
 /// Log categories the FMU declares (fmi2SetDebugLogging switches them).
 pub const LOG_CATEGORIES: &[(&str, &str)] = &[
     ("logStatusWarning", "Warnings"),
-    ("logStatusDiscard", "Steps that could not be completed (fmi2Discard)"),
-    ("logStatusError", "Errors: rejected calls, invalid inputs or parameters"),
-    ("logStatusFatal", "Fatal errors (internal panics caught at the C boundary)"),
+    (
+        "logStatusDiscard",
+        "Steps that could not be completed (fmi2Discard)",
+    ),
+    (
+        "logStatusError",
+        "Errors: rejected calls, invalid inputs or parameters",
+    ),
+    (
+        "logStatusFatal",
+        "Fatal errors (internal panics caught at the C boundary)",
+    ),
     ("logCalls", "Every fmi2 call with its arguments"),
 ];
 
-const IJ: [(usize, usize); 9] = [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2), (2, 0), (2, 1), (2, 2)];
+const IJ: [(usize, usize); 9] = [
+    (0, 0),
+    (0, 1),
+    (0, 2),
+    (1, 0),
+    (1, 1),
+    (1, 2),
+    (2, 0),
+    (2, 1),
+    (2, 2),
+];
 
 fn real_param(vr: u32, name: &str, p: Param, start: f64, unit: &'static str, d: &str) -> Variable {
     Variable {
@@ -260,11 +279,31 @@ fn build_table() -> Vec<Variable> {
         description: d.into(),
         role,
     };
-    v.push(int_out(700, "newton_iterations", "Newton iterations of the last step", Role::NewtonIterations));
-    v.push(int_out(701, "step_cuts", "Internal time-step cuts of the last step", Role::StepCuts));
-    v.push(int_out(702, "internal_steps", "Internal time steps of the last step", Role::InternalSteps));
+    v.push(int_out(
+        700,
+        "newton_iterations",
+        "Newton iterations of the last step",
+        Role::NewtonIterations,
+    ));
+    v.push(int_out(
+        701,
+        "step_cuts",
+        "Internal time-step cuts of the last step",
+        Role::StepCuts,
+    ));
+    v.push(int_out(
+        702,
+        "internal_steps",
+        "Internal time steps of the last step",
+        Role::InternalSteps,
+    ));
     for (n, c) in EFFECT_COUNTERS.iter().enumerate() {
-        v.push(int_out(710 + n as u32, c.name, c.description, Role::Counter(n)));
+        v.push(int_out(
+            710 + n as u32,
+            c.name,
+            c.description,
+            Role::Counter(n),
+        ));
     }
     let str_param = |vr: u32, name: &str, p: Param, start: &'static str, d: &str| Variable {
         name: name.into(),
@@ -298,9 +337,30 @@ fn build_table() -> Vec<Variable> {
         "",
         "Network file to load instead of generating one (relative to resources/); empty: generate",
     ));
-    v.push(real_param(600, "edge_length", Param::EdgeLength, 30.0, "um", "Edge length of the cubic RVE"));
-    v.push(real_param(601, "concentration", Param::Concentration, 1.5, "mg/ml", "Collagen concentration (paper Eq. 1)"));
-    v.push(real_param(602, "internal_time_step", Param::InternalTimeStep, 0.01, "s", "Internal time step of the RVE"));
+    v.push(real_param(
+        600,
+        "edge_length",
+        Param::EdgeLength,
+        30.0,
+        "um",
+        "Edge length of the cubic RVE",
+    ));
+    v.push(real_param(
+        601,
+        "concentration",
+        Param::Concentration,
+        1.5,
+        "mg/ml",
+        "Collagen concentration (paper Eq. 1)",
+    ));
+    v.push(real_param(
+        602,
+        "internal_time_step",
+        Param::InternalTimeStep,
+        0.01,
+        "s",
+        "Internal time step of the RVE",
+    ));
     v.push(real_param(
         603,
         "residual_tolerance",
@@ -317,7 +377,14 @@ fn build_table() -> Vec<Variable> {
         "um",
         "Newton tolerance on the displacement increment (absolute)",
     ));
-    v.push(real_param(605, "neo_hookean.mu", Param::NeoHookeanMu, 1000.0, "Pa", "Shear modulus of the neo-Hookean test model"));
+    v.push(real_param(
+        605,
+        "neo_hookean.mu",
+        Param::NeoHookeanMu,
+        1000.0,
+        "Pa",
+        "Shear modulus of the neo-Hookean test model",
+    ));
     v.push(real_param(
         606,
         "neo_hookean.lambda",
@@ -337,8 +404,20 @@ fn build_table() -> Vec<Variable> {
         description: d.into(),
         role: Role::Param(p),
     };
-    v.push(int_param(800, "seed", Param::Seed, 1, "Seed of the random streams (network generation, stochastic effects)"));
-    v.push(int_param(801, "elements_per_fiber", Param::ElementsPerFiber, 2, "Beam elements per fiber"));
+    v.push(int_param(
+        800,
+        "seed",
+        Param::Seed,
+        1,
+        "Seed of the random streams (network generation, stochastic effects)",
+    ));
+    v.push(int_param(
+        801,
+        "elements_per_fiber",
+        Param::ElementsPerFiber,
+        2,
+        "Beam elements per fiber",
+    ));
     v.push(Variable {
         name: "strain_input".into(),
         value_reference: 900,
@@ -364,7 +443,11 @@ pub fn variables() -> &'static [Variable] {
 pub fn by_value_reference(vr: u32) -> Option<&'static Variable> {
     static INDEX: OnceLock<Vec<Option<u16>>> = OnceLock::new();
     let index = INDEX.get_or_init(|| {
-        let max = variables().iter().map(|v| v.value_reference).max().unwrap_or(0) as usize;
+        let max = variables()
+            .iter()
+            .map(|v| v.value_reference)
+            .max()
+            .unwrap_or(0) as usize;
         let mut idx = vec![None; max + 1];
         for (i, v) in variables().iter().enumerate() {
             idx[v.value_reference as usize] = Some(i as u16);
@@ -382,7 +465,11 @@ pub fn by_name(name: &str) -> Option<&'static Variable> {
 
 /// The value reference of `role`.
 pub fn value_reference_of(role: Role) -> u32 {
-    variables().iter().find(|v| v.role == role).map(|v| v.value_reference).expect("every role is in the table")
+    variables()
+        .iter()
+        .find(|v| v.role == role)
+        .map(|v| v.value_reference)
+        .expect("every role is in the table")
 }
 
 /// A parameter value.
@@ -428,7 +515,12 @@ impl ParameterValues {
 
     /// The value of `p`.
     pub fn get(&self, p: Param) -> &Value {
-        &self.values.iter().find(|(q, _)| *q == p).expect("all parameters present").1
+        &self
+            .values
+            .iter()
+            .find(|(q, _)| *q == p)
+            .expect("all parameters present")
+            .1
     }
 
     /// Sets `p`; the caller guarantees the value's type matches the table.
@@ -468,7 +560,10 @@ impl ParameterValues {
     }
 
     /// Range-checks the values and converts them for a [`super::model::ModelFactory`].
-    pub fn to_model_parameters(&self, resource_dir: Option<PathBuf>) -> Result<ModelParameters, String> {
+    pub fn to_model_parameters(
+        &self,
+        resource_dir: Option<PathBuf>,
+    ) -> Result<ModelParameters, String> {
         let positive = |p: Param, name: &str| -> Result<f64, String> {
             let x = self.real(p);
             if x.is_finite() && x > 0.0 {
@@ -483,7 +578,9 @@ impl ParameterValues {
         }
         let elements = self.integer(Param::ElementsPerFiber);
         if elements < 1 {
-            return Err(format!("parameter elements_per_fiber = {elements}: must be ≥ 1"));
+            return Err(format!(
+                "parameter elements_per_fiber = {elements}: must be ≥ 1"
+            ));
         }
         let network = self.string(Param::NetworkFile);
         Ok(ModelParameters {
@@ -497,7 +594,11 @@ impl ParameterValues {
             internal_time_step: positive(Param::InternalTimeStep, "internal_time_step")?,
             residual_tolerance: positive(Param::ResidualTolerance, "residual_tolerance")?,
             increment_tolerance: positive(Param::IncrementTolerance, "increment_tolerance")?,
-            network_file: if network.trim().is_empty() { None } else { Some(PathBuf::from(network.trim())) },
+            network_file: if network.trim().is_empty() {
+                None
+            } else {
+                Some(PathBuf::from(network.trim()))
+            },
             neo_hookean_mu: self.real(Param::NeoHookeanMu),
             neo_hookean_lambda: self.real(Param::NeoHookeanLambda),
         })
@@ -532,7 +633,9 @@ pub fn model_description_xml() -> String {
     let mut x = String::new();
     let e = |s: &str| escape(s).into_owned();
     x.push_str("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
-    x.push_str("<!-- Generated by homeostat::fmi::variables::model_description_xml(); do not edit. -->\n");
+    x.push_str(
+        "<!-- Generated by homeostat::fmi::variables::model_description_xml(); do not edit. -->\n",
+    );
     let _ = writeln!(
         x,
         "<fmiModelDescription fmiVersion=\"2.0\" modelName=\"Homeostat\" guid=\"{GUID}\" description=\"{}\" \
@@ -561,12 +664,20 @@ pub fn model_description_xml() -> String {
         if *factor != 1.0 {
             let _ = write!(attrs, " factor=\"{}\"", real_str(*factor));
         }
-        let _ = writeln!(x, "    <Unit name=\"{}\">\n      <BaseUnit{attrs}/>\n    </Unit>", e(name));
+        let _ = writeln!(
+            x,
+            "    <Unit name=\"{}\">\n      <BaseUnit{attrs}/>\n    </Unit>",
+            e(name)
+        );
     }
     x.push_str("  </UnitDefinitions>\n");
     x.push_str("  <LogCategories>\n");
     for (name, d) in LOG_CATEGORIES {
-        let _ = writeln!(x, "    <Category name=\"{name}\" description=\"{}\"/>", e(d));
+        let _ = writeln!(
+            x,
+            "    <Category name=\"{name}\" description=\"{}\"/>",
+            e(d)
+        );
     }
     x.push_str("  </LogCategories>\n");
     x.push_str("  <DefaultExperiment startTime=\"0\" stopTime=\"1\" stepSize=\"0.1\"/>\n");
@@ -615,20 +726,30 @@ pub fn model_description_xml() -> String {
     }
     x.push_str("  </ModelVariables>\n");
     let indices = |pred: &dyn Fn(&Variable) -> bool| -> Vec<String> {
-        vars.iter().enumerate().filter(|(_, v)| pred(v)).map(|(i, _)| (i + 1).to_string()).collect()
+        vars.iter()
+            .enumerate()
+            .filter(|(_, v)| pred(v))
+            .map(|(i, _)| (i + 1).to_string())
+            .collect()
     };
     let inputs = indices(&|v| v.causality == Causality::Input).join(" ");
     let params = indices(&|v| v.causality == Causality::Parameter).join(" ");
     let outputs = indices(&|v| v.causality == Causality::Output);
     x.push_str("  <ModelStructure>\n    <Outputs>\n");
     for o in &outputs {
-        let _ = writeln!(x, "      <Unknown index=\"{o}\" dependencies=\"{inputs}\"/>");
+        let _ = writeln!(
+            x,
+            "      <Unknown index=\"{o}\" dependencies=\"{inputs}\"/>"
+        );
     }
     x.push_str("    </Outputs>\n    <InitialUnknowns>\n");
     // At the start time the outputs are those of the model built from the parameters in its
     // reference configuration; the inputs act from the first fmi2DoStep on.
     for o in &outputs {
-        let _ = writeln!(x, "      <Unknown index=\"{o}\" dependencies=\"{params}\"/>");
+        let _ = writeln!(
+            x,
+            "      <Unknown index=\"{o}\" dependencies=\"{params}\"/>"
+        );
     }
     x.push_str("    </InitialUnknowns>\n  </ModelStructure>\n</fmiModelDescription>\n");
     x
@@ -646,16 +767,28 @@ mod tests {
         let vrs: HashSet<_> = v.iter().map(|x| x.value_reference).collect();
         assert_eq!(names.len(), v.len());
         assert_eq!(vrs.len(), v.len());
-        assert_eq!(v.iter().filter(|x| x.causality == Causality::Input).count(), 18);
+        assert_eq!(
+            v.iter().filter(|x| x.causality == Causality::Input).count(),
+            18
+        );
         assert_eq!(by_name("F[2,3]").unwrap().role, Role::F(1, 2));
-        assert_eq!(by_value_reference(value_reference_of(Role::Sigma(2, 0))).unwrap().name, "sigma[3,1]");
+        assert_eq!(
+            by_value_reference(value_reference_of(Role::Sigma(2, 0)))
+                .unwrap()
+                .name,
+            "sigma[3,1]"
+        );
     }
 
     #[test]
     fn units_are_declared_and_typed_consistently() {
         for v in variables() {
             if let Some(u) = v.unit {
-                assert!(UNITS.iter().any(|(n, _, _)| *n == u), "{} uses undeclared unit {u}", v.name);
+                assert!(
+                    UNITS.iter().any(|(n, _, _)| *n == u),
+                    "{} uses undeclared unit {u}",
+                    v.name
+                );
                 assert_eq!(v.var_type, VarType::Real);
             }
             let ok = matches!(
@@ -667,7 +800,12 @@ mod tests {
                     | (Start::String(_), VarType::String)
             );
             assert!(ok, "{}", v.name);
-            assert_eq!(v.causality == Causality::Output, v.start == Start::None, "{}", v.name);
+            assert_eq!(
+                v.causality == Causality::Output,
+                v.start == Start::None,
+                "{}",
+                v.name
+            );
         }
     }
 

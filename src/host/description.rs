@@ -148,13 +148,20 @@ impl ScalarVariable {
 impl ModelDescription {
     /// Parses the XML text.
     pub fn parse(xml: &str) -> Result<Self, HostError> {
-        let md: Self = quick_xml::de::from_str(xml).map_err(|e| HostError::Description(e.to_string()))?;
+        let md: Self =
+            quick_xml::de::from_str(xml).map_err(|e| HostError::Description(e.to_string()))?;
         if md.fmi_version != "2.0" {
-            return Err(HostError::Description(format!("fmiVersion {:?}, this importer reads 2.0", md.fmi_version)));
+            return Err(HostError::Description(format!(
+                "fmiVersion {:?}, this importer reads 2.0",
+                md.fmi_version
+            )));
         }
         for v in &md.model_variables.variables {
             if v.base_type().is_none() {
-                return Err(HostError::Description(format!("variable {} has no single type element", v.name)));
+                return Err(HostError::Description(format!(
+                    "variable {} has no single type element",
+                    v.name
+                )));
             }
         }
         Ok(md)
@@ -162,11 +169,20 @@ impl ModelDescription {
 
     /// The variable called `name`.
     pub fn variable(&self, name: &str) -> Option<&ScalarVariable> {
-        self.model_variables.variables.iter().find(|v| v.name == name)
+        self.model_variables
+            .variables
+            .iter()
+            .find(|v| v.name == name)
     }
 
     /// Variables of a causality, in document order.
-    pub fn with_causality<'a>(&'a self, causality: &'a str) -> impl Iterator<Item = &'a ScalarVariable> + 'a {
-        self.model_variables.variables.iter().filter(move |v| v.causality() == causality)
+    pub fn with_causality<'a>(
+        &'a self,
+        causality: &'a str,
+    ) -> impl Iterator<Item = &'a ScalarVariable> + 'a {
+        self.model_variables
+            .variables
+            .iter()
+            .filter(move |v| v.causality() == causality)
     }
 }

@@ -4,8 +4,8 @@ use std::ffi::c_char;
 use std::path::Path;
 
 use crate::fmi::ffi::{
-    fmi2Boolean, fmi2Byte, fmi2CallbackFunctions, fmi2Component, fmi2FMUstate, fmi2Integer, fmi2Real, fmi2Status,
-    fmi2StatusKind, fmi2String, fmi2Type, fmi2ValueReference, FUNCTION_NAMES,
+    fmi2Boolean, fmi2Byte, fmi2CallbackFunctions, fmi2Component, fmi2FMUstate, fmi2Integer,
+    fmi2Real, fmi2Status, fmi2StatusKind, fmi2String, fmi2Type, fmi2ValueReference, FUNCTION_NAMES,
 };
 
 use super::HostError;
@@ -21,7 +21,8 @@ pub struct Fmi2Library {
     _lib: libloading::Library,
     pub get_types_platform: unsafe extern "C" fn() -> *const c_char,
     pub get_version: unsafe extern "C" fn() -> *const c_char,
-    pub set_debug_logging: unsafe extern "C" fn(C, fmi2Boolean, usize, *const fmi2String) -> fmi2Status,
+    pub set_debug_logging:
+        unsafe extern "C" fn(C, fmi2Boolean, usize, *const fmi2String) -> fmi2Status,
     pub instantiate: unsafe extern "C" fn(
         fmi2String,
         fmi2Type,
@@ -32,7 +33,14 @@ pub struct Fmi2Library {
         fmi2Boolean,
     ) -> C,
     pub free_instance: unsafe extern "C" fn(C),
-    pub setup_experiment: unsafe extern "C" fn(C, fmi2Boolean, fmi2Real, fmi2Real, fmi2Boolean, fmi2Real) -> fmi2Status,
+    pub setup_experiment: unsafe extern "C" fn(
+        C,
+        fmi2Boolean,
+        fmi2Real,
+        fmi2Real,
+        fmi2Boolean,
+        fmi2Real,
+    ) -> fmi2Status,
     pub enter_initialization_mode: unsafe extern "C" fn(C) -> fmi2Status,
     pub exit_initialization_mode: unsafe extern "C" fn(C) -> fmi2Status,
     pub terminate: unsafe extern "C" fn(C) -> fmi2Status,
@@ -49,12 +57,16 @@ pub struct Fmi2Library {
     pub set_fmu_state: unsafe extern "C" fn(C, fmi2FMUstate) -> fmi2Status,
     pub free_fmu_state: unsafe extern "C" fn(C, *mut fmi2FMUstate) -> fmi2Status,
     pub serialized_fmu_state_size: unsafe extern "C" fn(C, fmi2FMUstate, *mut usize) -> fmi2Status,
-    pub serialize_fmu_state: unsafe extern "C" fn(C, fmi2FMUstate, *mut fmi2Byte, usize) -> fmi2Status,
-    pub deserialize_fmu_state: unsafe extern "C" fn(C, *const fmi2Byte, usize, *mut fmi2FMUstate) -> fmi2Status,
+    pub serialize_fmu_state:
+        unsafe extern "C" fn(C, fmi2FMUstate, *mut fmi2Byte, usize) -> fmi2Status,
+    pub deserialize_fmu_state:
+        unsafe extern "C" fn(C, *const fmi2Byte, usize, *mut fmi2FMUstate) -> fmi2Status,
     pub get_directional_derivative:
         unsafe extern "C" fn(C, Vr, usize, Vr, usize, *const fmi2Real, *mut fmi2Real) -> fmi2Status,
-    pub set_real_input_derivatives: unsafe extern "C" fn(C, Vr, usize, *const fmi2Integer, *const fmi2Real) -> fmi2Status,
-    pub get_real_output_derivatives: unsafe extern "C" fn(C, Vr, usize, *const fmi2Integer, *mut fmi2Real) -> fmi2Status,
+    pub set_real_input_derivatives:
+        unsafe extern "C" fn(C, Vr, usize, *const fmi2Integer, *const fmi2Real) -> fmi2Status,
+    pub get_real_output_derivatives:
+        unsafe extern "C" fn(C, Vr, usize, *const fmi2Integer, *mut fmi2Real) -> fmi2Status,
     pub do_step: unsafe extern "C" fn(C, fmi2Real, fmi2Real, fmi2Boolean) -> fmi2Status,
     pub cancel_step: unsafe extern "C" fn(C) -> fmi2Status,
     pub get_status: unsafe extern "C" fn(C, fmi2StatusKind, *mut fmi2Status) -> fmi2Status,
@@ -70,15 +82,23 @@ impl Fmi2Library {
         // SAFETY: loading a shared library runs its initialisers; an FMU binary is trusted code.
         let lib = unsafe { libloading::Library::new(path) }
             .map_err(|e| HostError::Library(format!("cannot load {}: {e}", path.display())))?;
-        let missing: Vec<&str> =
-            FUNCTION_NAMES.iter().copied().filter(|n| unsafe { lib.get::<*const ()>(*n) }.is_err()).collect();
+        let missing: Vec<&str> = FUNCTION_NAMES
+            .iter()
+            .copied()
+            .filter(|n| unsafe { lib.get::<*const ()>(*n) }.is_err())
+            .collect();
         if !missing.is_empty() {
-            return Err(HostError::Library(format!("{} does not export {}", path.display(), missing.join(", "))));
+            return Err(HostError::Library(format!(
+                "{} does not export {}",
+                path.display(),
+                missing.join(", ")
+            )));
         }
         macro_rules! sym {
             ($name:literal) => {
                 // SAFETY: the symbol exists (checked above) and has the FMI 2.0 signature.
-                *unsafe { lib.get($name) }.map_err(|e| HostError::Library(format!("{}: {e}", $name)))?
+                *unsafe { lib.get($name) }
+                    .map_err(|e| HostError::Library(format!("{}: {e}", $name)))?
             };
         }
         Ok(Self {
@@ -123,12 +143,16 @@ impl Fmi2Library {
     /// fmi2GetVersion of the binary.
     pub fn version(&self) -> String {
         // SAFETY: returns a static C string.
-        unsafe { std::ffi::CStr::from_ptr((self.get_version)()) }.to_string_lossy().into_owned()
+        unsafe { std::ffi::CStr::from_ptr((self.get_version)()) }
+            .to_string_lossy()
+            .into_owned()
     }
 
     /// fmi2GetTypesPlatform of the binary.
     pub fn types_platform(&self) -> String {
         // SAFETY: returns a static C string.
-        unsafe { std::ffi::CStr::from_ptr((self.get_types_platform)()) }.to_string_lossy().into_owned()
+        unsafe { std::ffi::CStr::from_ptr((self.get_types_platform)()) }
+            .to_string_lossy()
+            .into_owned()
     }
 }

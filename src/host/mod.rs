@@ -49,7 +49,9 @@ impl Fmu {
     /// Unpacks `path` (an `.fmu` zip) into a temporary directory, parses its model description
     /// and loads `binaries/linux64/<modelIdentifier>.so`, checking that all 34 functions exist.
     pub fn open(path: &Path) -> Result<Self, HostError> {
-        let dir = tempfile::Builder::new().prefix("homeostat-fmu-").tempdir()?;
+        let dir = tempfile::Builder::new()
+            .prefix("homeostat-fmu-")
+            .tempdir()?;
         let file = std::fs::File::open(path)?;
         zip::ZipArchive::new(file)?.extract(dir.path())?;
         let root = dir.path().to_path_buf();
@@ -62,13 +64,20 @@ impl Fmu {
     pub fn open_unpacked(root: &Path) -> Result<Self, HostError> {
         let xml = std::fs::read_to_string(root.join("modelDescription.xml"))?;
         let description = ModelDescription::parse(&xml)?;
-        let cs = description
-            .co_simulation
-            .as_ref()
-            .ok_or_else(|| HostError::Description("the FMU does not support co-simulation".into()))?;
-        let so = root.join("binaries").join("linux64").join(format!("{}.so", cs.model_identifier));
+        let cs = description.co_simulation.as_ref().ok_or_else(|| {
+            HostError::Description("the FMU does not support co-simulation".into())
+        })?;
+        let so = root
+            .join("binaries")
+            .join("linux64")
+            .join(format!("{}.so", cs.model_identifier));
         let library = Arc::new(Fmi2Library::load(&so)?);
-        Ok(Self { _dir: None, root: root.to_path_buf(), description, library })
+        Ok(Self {
+            _dir: None,
+            root: root.to_path_buf(),
+            description,
+            library,
+        })
     }
 
     /// The unpacked root directory.
@@ -83,6 +92,12 @@ impl Fmu {
 
     /// Instantiates a co-simulation slave.
     pub fn instantiate(&self, name: &str, logging_on: bool) -> Result<Slave, FmiError> {
-        Slave::instantiate(self.library.clone(), name, &self.description.guid, &self.resource_uri(), logging_on)
+        Slave::instantiate(
+            self.library.clone(),
+            name,
+            &self.description.guid,
+            &self.resource_uri(),
+            logging_on,
+        )
     }
 }

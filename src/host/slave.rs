@@ -13,7 +13,14 @@ use crate::fmi::ffi::{fmi2CallbackFunctions, fmi2Component, fmi2FMUstate, fmi2St
 use super::Fmi2Library;
 
 extern "C" {
-    fn homeostat_host_logger(env: *mut c_void, instance: fmi2String, status: fmi2Status, category: fmi2String, message: fmi2String, ...);
+    fn homeostat_host_logger(
+        env: *mut c_void,
+        instance: fmi2String,
+        status: fmi2Status,
+        category: fmi2String,
+        message: fmi2String,
+        ...
+    );
 }
 
 type SinkFn = unsafe extern "C" fn(*mut c_void, *const c_char, c_int, *const c_char, *const c_char);
@@ -52,12 +59,29 @@ unsafe fn lossy(p: *const c_char) -> String {
 }
 
 /// Receives formatted messages from the C shim.
-unsafe extern "C" fn log_sink(user: *mut c_void, instance: *const c_char, status: c_int, category: *const c_char, message: *const c_char) {
+unsafe extern "C" fn log_sink(
+    user: *mut c_void,
+    instance: *const c_char,
+    status: c_int,
+    category: *const c_char,
+    message: *const c_char,
+) {
     let _ = std::panic::catch_unwind(|| {
         let buffer = &*(user as *const LogBuffer);
-        let rec = LogRecord { instance: lossy(instance), status, category: lossy(category), message: lossy(message) };
+        let rec = LogRecord {
+            instance: lossy(instance),
+            status,
+            category: lossy(category),
+            message: lossy(message),
+        };
         if buffer.echo {
-            eprintln!("[{}] {} {}: {}", status_name(status), rec.instance, rec.category, rec.message);
+            eprintln!(
+                "[{}] {} {}: {}",
+                status_name(status),
+                rec.instance,
+                rec.category,
+                rec.message
+            );
         }
         if let Ok(mut r) = buffer.records.lock() {
             r.push(rec);
@@ -109,9 +133,21 @@ unsafe impl Send for Slave {}
 impl Slave {
     /// fmi2Instantiate as a co-simulation slave. With `logging_on` the FMU's debug messages are
     /// also echoed to stderr.
-    pub fn instantiate(lib: Arc<Fmi2Library>, name: &str, guid: &str, resource_uri: &str, logging_on: bool) -> Result<Self, FmiError> {
-        let buffer = Box::new(LogBuffer { records: Mutex::new(Vec::new()), echo: logging_on });
-        let mut env = Box::new(LogEnv { sink: log_sink, user: &*buffer as *const LogBuffer as *mut c_void });
+    pub fn instantiate(
+        lib: Arc<Fmi2Library>,
+        name: &str,
+        guid: &str,
+        resource_uri: &str,
+        logging_on: bool,
+    ) -> Result<Self, FmiError> {
+        let buffer = Box::new(LogBuffer {
+            records: Mutex::new(Vec::new()),
+            echo: logging_on,
+        });
+        let mut env = Box::new(LogEnv {
+            sink: log_sink,
+            user: &*buffer as *const LogBuffer as *mut c_void,
+        });
         let callbacks = fmi2CallbackFunctions {
             logger: Some(homeostat_host_logger),
             allocateMemory: None,
@@ -122,12 +158,35 @@ impl Slave {
         let cs = |s: &str| CString::new(s).unwrap_or_default();
         let (n, g, r) = (cs(name), cs(guid), cs(resource_uri));
         // SAFETY: valid C strings and callbacks that outlive the instance (boxed in the slave).
-        let c = unsafe { (lib.instantiate)(n.as_ptr(), 1, g.as_ptr(), r.as_ptr(), &callbacks, 0, logging_on as i32) };
+        let c = unsafe {
+            (lib.instantiate)(
+                n.as_ptr(),
+                1,
+                g.as_ptr(),
+                r.as_ptr(),
+                &callbacks,
+                0,
+                logging_on as i32,
+            )
+        };
         if c.is_null() {
-            let messages = buffer.records.lock().map(|r| r.iter().map(|x| x.message.clone()).collect()).unwrap_or_default();
-            return Err(FmiError { function: "fmi2Instantiate", status: 3, messages });
+            let messages = buffer
+                .records
+                .lock()
+                .map(|r| r.iter().map(|x| x.message.clone()).collect())
+                .unwrap_or_default();
+            return Err(FmiError {
+                function: "fmi2Instantiate",
+                status: 3,
+                messages,
+            });
         }
-        Ok(Self { lib, c, _env: env, buffer })
+        Ok(Self {
+            lib,
+            c,
+            _env: env,
+            buffer,
+        })
     }
 
     /// The raw function table and component, for calls the wrapper does not cover.
@@ -137,30 +196,68 @@ impl Slave {
 
     /// Drains the messages logged so far.
     pub fn take_log(&self) -> Vec<LogRecord> {
-        self.buffer.records.lock().map(|mut r| std::mem::take(&mut *r)).unwrap_or_default()
+        self.buffer
+            .records
+            .lock()
+            .map(|mut r| std::mem::take(&mut *r))
+            .unwrap_or_default()
     }
 
     /// Maps a raw status to Ok(status) for OK/Warning, Err otherwise (with the logged messages).
-    pub fn check(&self, function: &'static str, status: fmi2Status) -> Result<fmi2Status, FmiError> {
+    pub fn check(
+        &self,
+        function: &'static str,
+        status: fmi2Status,
+    ) -> Result<fmi2Status, FmiError> {
         if status == 0 || status == 1 {
             Ok(status)
         } else {
-            let messages = self.take_log().into_iter().filter(|r| r.status >= 2).map(|r| r.message).collect();
-            Err(FmiError { function, status, messages })
+            let messages = self
+                .take_log()
+                .into_iter()
+                .filter(|r| r.status >= 2)
+                .map(|r| r.message)
+                .collect();
+            Err(FmiError {
+                function,
+                status,
+                messages,
+            })
         }
     }
 
     /// fmi2SetDebugLogging.
-    pub fn set_debug_logging(&mut self, on: bool, categories: &[&str]) -> Result<fmi2Status, FmiError> {
-        let cs: Vec<CString> = categories.iter().map(|c| CString::new(*c).unwrap_or_default()).collect();
+    pub fn set_debug_logging(
+        &mut self,
+        on: bool,
+        categories: &[&str],
+    ) -> Result<fmi2Status, FmiError> {
+        let cs: Vec<CString> = categories
+            .iter()
+            .map(|c| CString::new(*c).unwrap_or_default())
+            .collect();
         let ptrs: Vec<fmi2String> = cs.iter().map(|c| c.as_ptr()).collect();
-        let s = unsafe { (self.lib.set_debug_logging)(self.c, on as i32, ptrs.len(), ptrs.as_ptr()) };
+        let s =
+            unsafe { (self.lib.set_debug_logging)(self.c, on as i32, ptrs.len(), ptrs.as_ptr()) };
         self.check("fmi2SetDebugLogging", s)
     }
 
     /// fmi2SetupExperiment (no tolerance).
-    pub fn setup_experiment(&mut self, start: f64, stop: Option<f64>) -> Result<fmi2Status, FmiError> {
-        let s = unsafe { (self.lib.setup_experiment)(self.c, 0, 0.0, start, stop.is_some() as i32, stop.unwrap_or(0.0)) };
+    pub fn setup_experiment(
+        &mut self,
+        start: f64,
+        stop: Option<f64>,
+    ) -> Result<fmi2Status, FmiError> {
+        let s = unsafe {
+            (self.lib.setup_experiment)(
+                self.c,
+                0,
+                0.0,
+                start,
+                stop.is_some() as i32,
+                stop.unwrap_or(0.0),
+            )
+        };
         self.check("fmi2SetupExperiment", s)
     }
 
@@ -198,22 +295,26 @@ impl Slave {
     /// fmi2GetInteger.
     pub fn get_integer(&mut self, vrs: &[u32]) -> Result<Vec<i32>, FmiError> {
         let mut out = vec![0; vrs.len()];
-        let s = unsafe { (self.lib.get_integer)(self.c, vrs.as_ptr(), vrs.len(), out.as_mut_ptr()) };
+        let s =
+            unsafe { (self.lib.get_integer)(self.c, vrs.as_ptr(), vrs.len(), out.as_mut_ptr()) };
         self.check("fmi2GetInteger", s).map(|_| out)
     }
 
     /// fmi2GetBoolean.
     pub fn get_boolean(&mut self, vrs: &[u32]) -> Result<Vec<bool>, FmiError> {
         let mut out = vec![0; vrs.len()];
-        let s = unsafe { (self.lib.get_boolean)(self.c, vrs.as_ptr(), vrs.len(), out.as_mut_ptr()) };
-        self.check("fmi2GetBoolean", s).map(|_| out.iter().map(|x| *x != 0).collect())
+        let s =
+            unsafe { (self.lib.get_boolean)(self.c, vrs.as_ptr(), vrs.len(), out.as_mut_ptr()) };
+        self.check("fmi2GetBoolean", s)
+            .map(|_| out.iter().map(|x| *x != 0).collect())
     }
 
     /// fmi2GetString (copied out immediately).
     pub fn get_string(&mut self, vrs: &[u32]) -> Result<Vec<String>, FmiError> {
         let mut out: Vec<fmi2String> = vec![std::ptr::null(); vrs.len()];
         let s = unsafe { (self.lib.get_string)(self.c, vrs.as_ptr(), vrs.len(), out.as_mut_ptr()) };
-        self.check("fmi2GetString", s).map(|_| out.iter().map(|p| unsafe { lossy(*p) }).collect())
+        self.check("fmi2GetString", s)
+            .map(|_| out.iter().map(|p| unsafe { lossy(*p) }).collect())
     }
 
     /// fmi2SetReal.
@@ -240,7 +341,10 @@ impl Slave {
 
     /// fmi2SetString.
     pub fn set_string(&mut self, vrs: &[u32], values: &[&str]) -> Result<fmi2Status, FmiError> {
-        let cs: Vec<CString> = values.iter().map(|c| CString::new(*c).unwrap_or_default()).collect();
+        let cs: Vec<CString> = values
+            .iter()
+            .map(|c| CString::new(*c).unwrap_or_default())
+            .collect();
         let ptrs: Vec<fmi2String> = cs.iter().map(|c| c.as_ptr()).collect();
         let n = vrs.len().min(ptrs.len());
         let s = unsafe { (self.lib.set_string)(self.c, vrs.as_ptr(), n, ptrs.as_ptr()) };
@@ -286,23 +390,46 @@ impl Slave {
         let s = unsafe { (self.lib.serialized_fmu_state_size)(self.c, state.0, &mut n) };
         self.check("fmi2SerializedFMUstateSize", s)?;
         let mut buf = vec![0u8; n];
-        let s = unsafe { (self.lib.serialize_fmu_state)(self.c, state.0, buf.as_mut_ptr() as *mut c_char, n) };
+        let s = unsafe {
+            (self.lib.serialize_fmu_state)(self.c, state.0, buf.as_mut_ptr() as *mut c_char, n)
+        };
         self.check("fmi2SerializeFMUstate", s).map(|_| buf)
     }
 
     /// fmi2DeSerializeFMUstate into a new state.
     pub fn deserialize_fmu_state(&mut self, bytes: &[u8]) -> Result<StateHandle, FmiError> {
         let mut p: fmi2FMUstate = std::ptr::null_mut();
-        let s = unsafe { (self.lib.deserialize_fmu_state)(self.c, bytes.as_ptr() as *const c_char, bytes.len(), &mut p) };
-        self.check("fmi2DeSerializeFMUstate", s).map(|_| StateHandle(p))
+        let s = unsafe {
+            (self.lib.deserialize_fmu_state)(
+                self.c,
+                bytes.as_ptr() as *const c_char,
+                bytes.len(),
+                &mut p,
+            )
+        };
+        self.check("fmi2DeSerializeFMUstate", s)
+            .map(|_| StateHandle(p))
     }
 
     /// fmi2GetDirectionalDerivative: d(unknowns) for the seed over knowns.
-    pub fn directional_derivative(&mut self, unknowns: &[u32], knowns: &[u32], seed: &[f64]) -> Result<Vec<f64>, FmiError> {
+    pub fn directional_derivative(
+        &mut self,
+        unknowns: &[u32],
+        knowns: &[u32],
+        seed: &[f64],
+    ) -> Result<Vec<f64>, FmiError> {
         let mut out = vec![0.0; unknowns.len()];
         let n = knowns.len().min(seed.len());
         let s = unsafe {
-            (self.lib.get_directional_derivative)(self.c, unknowns.as_ptr(), unknowns.len(), knowns.as_ptr(), n, seed.as_ptr(), out.as_mut_ptr())
+            (self.lib.get_directional_derivative)(
+                self.c,
+                unknowns.as_ptr(),
+                unknowns.len(),
+                knowns.as_ptr(),
+                n,
+                seed.as_ptr(),
+                out.as_mut_ptr(),
+            )
         };
         self.check("fmi2GetDirectionalDerivative", s).map(|_| out)
     }

@@ -25,11 +25,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(l) => l,
         None => {
             let exe = std::env::current_exe().context("locating the homeostat executable")?;
-            exe.parent().context("executable has no directory")?.join("libhomeostat.so")
+            exe.parent()
+                .context("executable has no directory")?
+                .join("libhomeostat.so")
         }
     };
-    let report = pack(&PackOptions { library, root: args.root, output: args.output })?;
-    eprintln!("wrote {} ({} bytes):", report.output.display(), report.bytes);
+    let report = pack(&PackOptions {
+        library,
+        root: args.root,
+        output: args.output,
+    })?;
+    eprintln!(
+        "wrote {} ({} bytes):",
+        report.output.display(),
+        report.bytes
+    );
     for e in &report.entries {
         eprintln!("  {e}");
     }
