@@ -1362,6 +1362,31 @@ mod tests {
     }
 
     #[test]
+    fn typed_getters_and_setters() {
+        let log: Log = Default::default();
+        let mut i = Instance::instantiate(&args(GUID), sink(&log), resolver).unwrap();
+        assert_eq!(i.set_integer(&[vr("seed"), vr("elements_per_fiber")], &[7, 3]), Status::Ok);
+        assert_eq!(i.set_string(&[vr("scene"), vr("model")], &["gel".into(), "neo-hookean".into()]), Status::Ok);
+        // all-or-nothing: a bad value reference in the batch leaves the others unset
+        assert_eq!(i.set_integer(&[vr("seed"), 12345], &[9, 1]), Status::Error);
+        i.enter_initialization_mode();
+        let mut n = [0; 2];
+        assert_eq!(i.get_integer(&[vr("seed"), vr("elements_per_fiber")], &mut n), Status::Ok);
+        assert_eq!(n, [7, 3]);
+        assert_eq!(i.get_string(&[vr("scene"), vr("model"), vr("network_file")]).unwrap(), ["gel", "neo-hookean", ""]);
+        let mut b = [true];
+        assert_eq!(i.get_boolean(&[vr("strain_input")], &mut b), Status::Ok);
+        assert!(!b[0]);
+        // outputs in initialization mode come from the model built lazily (reference state)
+        let mut p = [f64::NAN];
+        assert_eq!(i.get_real(&[vr("P[1,1]")], &mut p), Status::Ok);
+        assert_eq!(p[0], 0.0);
+        assert_eq!(i.get_real(&[vr("seed")], &mut p), Status::Error, "seed is an Integer");
+        assert_eq!(i.set_real(&[vr("edge_length")], &[f64::INFINITY]), Status::Error);
+        assert_eq!(i.exit_initialization_mode(), Status::Ok);
+    }
+
+    #[test]
     fn logging_categories() {
         let log: Log = Default::default();
         let mut i = Instance::instantiate(&args(GUID), sink(&log), resolver).unwrap();

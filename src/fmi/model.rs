@@ -514,6 +514,26 @@ mod tests {
     }
 
     #[test]
+    fn scene_presets_and_paths_resolve_in_the_resource_dir() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(dir.path().join("scenes")).unwrap();
+        std::fs::write(dir.path().join("scenes/gel.toml"), "").unwrap();
+        std::fs::write(dir.path().join("net.json"), "").unwrap();
+        let mut p = crate::fmi::variables::ParameterValues::start()
+            .to_model_parameters(Some(dir.path().to_path_buf()))
+            .unwrap();
+        p.scene = "gel".into();
+        assert_eq!(p.scene_path().unwrap(), dir.path().join("scenes/gel.toml"));
+        p.scene = "scenes/gel.toml".into();
+        assert_eq!(p.scene_path().unwrap(), dir.path().join("scenes/gel.toml"));
+        p.scene = "missing".into();
+        assert!(matches!(p.scene_path(), Err(ModelError::InvalidParameter { .. })));
+        assert_eq!(p.resolve_path("network_file", Path::new("net.json")).unwrap(), dir.path().join("net.json"));
+        p.resource_dir = None;
+        assert!(p.resolve_path("network_file", Path::new("net.json")).is_err());
+    }
+
+    #[test]
     fn rve_is_not_claimed() {
         let f = factory_for("rve").unwrap();
         let p = crate::fmi::variables::ParameterValues::start()
