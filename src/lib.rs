@@ -17,16 +17,21 @@
 //!   solver with line search and load-step cutting), [`structure`] (a beam structure with
 //!   supports and loads, used by the verification problems);
 //! - verification: [`verification`] (beam problems with independent references);
-//! - network: [`network`] (the collagen network: file format, generator).
+//! - network: [`network`] (the collagen network: file format, generator);
+//! - model: [`rve`] (the periodic RVE under a macroscopic F), [`homogenize`] (stress and
+//!   consistent tangent), [`control`] (quasi-static, overdamped and mixed loading);
+//! - faces: [`fmi`] (the FMI 2.0 co-simulation FMU), [`host`] (an FMU importer for `fmu-run`).
 
 pub mod assembly;
 pub mod beam;
+pub mod control;
+pub mod fmi;
+pub mod homogenize;
+pub mod host;
 pub mod linear_solver;
 pub mod network;
 pub mod newton;
 pub mod rotation;
+pub mod rve;
 pub mod structure;
 pub mod verification;
-pub mod rve;
-pub mod homogenize;
-pub mod control;

@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 mod generate;
+mod pack;
 mod stress;
 
 /// Homeostat: periodic RVE of collagen fibers and cells.
@@ -19,6 +20,8 @@ enum Command {
     Generate(generate::Args),
     /// Quasi-static homogenised stress (and tangent) of a network at a deformation gradient.
     Stress(stress::Args),
+    /// Build the FMI 2.0 co-simulation FMU fmu/Homeostat.fmu.
+    Pack(pack::Args),
 }
 
 fn main() {
@@ -26,6 +29,7 @@ fn main() {
     let result = match cli.command {
         Command::Generate(args) => generate::run(args),
         Command::Stress(args) => stress::run(args),
+        Command::Pack(args) => pack::run(args),
     };
     if let Err(e) = result {
         // One line on stderr, the causes chained.
