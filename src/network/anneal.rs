@@ -105,7 +105,7 @@ impl AnnealConfig {
             max_fiber_length: lmin / 3.0,
             min_fiber_fraction: 1e-3,
             cooling: 0.95,
-            moves_per_stage: (n_nodes as u64 / 2).max(1000),
+            moves_per_stage: (n_nodes as u64 / 4).max(1000),
             max_moves: 200 * n_nodes as u64,
             energy_threshold: 0.0,
             frozen_stages: 30,

@@ -227,7 +227,8 @@ pub struct GenerationReport {
     pub voronoi: DescriptorSummary,
     /// Descriptors after the valency adjustment (start of the annealing).
     pub initial: DescriptorSummary,
-    /// Descriptors of the final network.
+    /// Descriptors of the final network (`"final"` in JSON).
+    #[serde(rename = "final")]
     pub final_: DescriptorSummary,
     /// Annealing record (T0, moves, history, stop reason).
     pub anneal: AnnealOutcome,

@@ -33,6 +33,9 @@ pub struct Args {
     /// Annealing move cap as a multiple of the node count.
     #[arg(long, value_name = "K")]
     moves_per_node: Option<f64>,
+    /// Annealing moves per cooling stage (default: a quarter of the node count).
+    #[arg(long, value_name = "M")]
+    moves_per_stage: Option<u64>,
     /// Stop the annealing when the energy falls below this value.
     #[arg(long, value_name = "E")]
     energy_threshold: Option<f64>,
@@ -53,6 +56,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     cfg.box_size = box_size;
     cfg.anneal.moves_per_node = args.moves_per_node;
     cfg.anneal.energy_threshold = args.energy_threshold;
+    cfg.anneal.moves_per_stage = args.moves_per_stage;
 
     let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(1) };
     bar.set_style(
