@@ -289,6 +289,7 @@ fn plot_energy(path: &Path, report: &GenerationReport) -> Result<(), NetworkErro
     }
     chart
         .configure_series_labels()
+        .position(SeriesLabelPosition::LowerLeft)
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .label_font(("sans-serif", 16))
