@@ -247,7 +247,7 @@ impl Network {
                 )));
             }
             let len = self.fiber_length(i);
-            if !(len > 0.0) {
+            if len.is_nan() || len <= 0.0 {
                 return Err(NetworkError::Invalid(format!(
                     "fiber {i} ({} -> {} shift {:?}) has zero length",
                     f.a, f.b, f.shift

@@ -189,7 +189,7 @@ pub fn adjust_valency(
     let mut pool: Vec<usize> = (0..n).filter(|&i| !lowered[i]).collect();
     pool.shuffle(rng);
     let mut hubs: Vec<(u32, usize)> = counts.iter().filter(|c| c.0 > 5).copied().collect();
-    hubs.sort_by(|a, b| b.0.cmp(&a.0)); // highest valency first
+    hubs.sort_by_key(|h| std::cmp::Reverse(h.0)); // highest valency first
     let c5 = counts.iter().find(|c| c.0 == 5).map_or(0, |c| c.1);
     let fives_from_hubs: usize = hubs.iter().map(|&(z, k)| (z as usize - 4) * k).sum();
     if fives_from_hubs > c5 {
