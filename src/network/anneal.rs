@@ -9,7 +9,7 @@
 //!
 //! E = w_l E^l + w_c E^c + w_ρ n_f (L_tot/L_target − 1)²,
 //!
-//! Eq. A5 plus a concentration term **[decision]**: Eq. A5 alone matches the shape of the
+//! Eq. A5 plus a concentration term **\[decision\]**: Eq. A5 alone matches the shape of the
 //! normalised length distribution but lets L_tot (hence the concentration, Eq. 1) drift
 //! with the sampling noise of its mean; the quadratic term, O(1) to update, holds it to a
 //! small fraction of a per cent (w_ρ = 0 switches it off). The factor n_f (fiber count)
@@ -22,7 +22,7 @@
 //! bins: O(valency²) plus at most O(b), usually far less. Counts are u32, sums f64.
 //!
 //! Temperature: T = 0.95^k T0 with k the cooling stage, a stage being a fixed number of
-//! moves **[decision]** (MODEL.md §1). T0 is calibrated, not taken from the paper's Table:
+//! moves **\[decision\]** (MODEL.md §1). T0 is calibrated, not taken from the paper's Table:
 //! trial moves from the start configuration give the uphill ΔE's, and T0 solves
 //! mean(exp(−ΔE⁺/T0)) = 0.5 — the paper's criterion. The move radius δ adapts once per
 //! stage to keep the acceptance rate in [0.2, 0.5] (deterministic). The run stops when E falls

@@ -10,7 +10,7 @@
 //! 3. [`anneal`]: simulated annealing of node positions on the binned Cramér–von Mises
 //!    energies of normalised length and direction cosine (Eq. A5–A7), incremental.
 //!
-//! **Choice of N [decision]** (Remark A1: same normalised targets at every concentration).
+//! **Choice of N \[decision\]** (Remark A1: same normalised targets at every concentration).
 //! The concentration fixes L_tot = 4 ρ v_c V/(π D²) (Eq. 1). If the annealed lengths follow
 //! the target, L_tot = n_f · mean(l) · (V/N)^{1/3} with n_f = z̄N/2 fibers, so
 //! N = (2 L_tot /(z̄ · mean(l) · V^{1/3}))^{3/2}. The tessellation gives ≈ 24π²/35 = 6.77
