@@ -191,7 +191,37 @@ fn bad_configurations_are_errors_not_panics() {
             valency: network::ValencyTarget { min_valency: 2, fractions: vec![0.5, 0.5] },
             ..GeneratorConfig::cube(1.5, 60.0, 1)
         },
+        GeneratorConfig {
+            valency: network::ValencyTarget { min_valency: 3, fractions: vec![0.70, 0.20, 0.06, 0.025, 0.015] },
+            ..GeneratorConfig::cube(1.5, 60.0, 1)
+        },
     ] {
         assert!(matches!(network::generate(&cfg, None), Err(network::NetworkError::Config(_))));
     }
+}
+
+#[test]
+fn cuboid_box_and_a_wider_valency_target() {
+    // z = 3..7; hubs of valency 6 and 7 take their partners from the z = 4 pool (which needs
+    // c5 ≥ 2 c6 + 3 c7; a target violating that is a Config error, tested below)
+    let cfg = GeneratorConfig {
+        box_size: [80.0, 50.0, 65.0],
+        valency: network::ValencyTarget { min_valency: 3, fractions: vec![0.70, 0.19, 0.08, 0.02, 0.01] },
+        ..GeneratorConfig::cube(1.5, 80.0, 9)
+    };
+    let (net, rep) = network::generate(&cfg, None).unwrap();
+    let n = net.nodes.len() as f64;
+    let z = net.valency();
+    for (k, f) in [0.70, 0.19, 0.08, 0.02, 0.01].iter().enumerate() {
+        let frac = z.iter().filter(|&&v| v as usize == k + 3).count() as f64 / n;
+        assert!((frac - f).abs() <= 0.005, "z = {}: {frac}", k + 3);
+    }
+    // the cap is a third of the smallest edge, in µm
+    assert_eq!(rep.anneal_config.max_fiber_length, 50.0 / 3.0);
+    assert!(vectors(&net).into_iter().all(|v| norm(v) <= 50.0 / 3.0));
+    assert!(net.nodes.iter().all(|p| (0..3).all(|k| p[k] >= 0.0 && p[k] < cfg.box_size[k])));
+    assert!((net.concentration_mg_per_ml() / 1.5 - 1.0).abs() < 0.01);
+    assert_eq!(components(&net), 1);
+    assert!(ks(lengths_normalised(&net), lognormal_cdf) <= 0.02);
+    assert!(ks(cosines(&net), cosine_cdf) <= 0.02);
 }

@@ -10,7 +10,10 @@ use rand_chacha::ChaCha8Rng;
 use super::io::{Fiber, Network, NetworkError};
 
 /// Target valency distribution: `fractions[k]` is the fraction of nodes with valency
-/// `min_valency + k`, renormalised to sum 1.
+/// `min_valency + k`, renormalised to sum 1. Supported: valencies ≥ 3 (the Voronoi start has
+/// 4 and a node loses at most one fiber), and — because every node of valency z > 5 joins
+/// z − 4 nodes that become z = 5 — c_5 ≥ Σ_{z>5} (z−4) c_z (the default target: 5.5 % ≥ 2.2 %).
+/// Other targets are a [`NetworkError::Config`].
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ValencyTarget {
     /// Smallest valency of the distribution (3: no dangling ends).
