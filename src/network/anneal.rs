@@ -628,7 +628,8 @@ pub fn anneal(
             stages += 1;
             accepted += acc_stage;
             let rate = acc_stage as f64 / tried as f64;
-            // fresh O(b) evaluation: no drift of the incremental sum
+            // fresh O(b + n_f) evaluation: no drift of the incremental sums
+            st.total_length = st.flen.iter().sum();
             e = st.energy(cfg);
             history.push(st.sample(cfg, moves, t, rate, step));
             if let Some(cb) = progress {

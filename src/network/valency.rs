@@ -123,10 +123,11 @@ impl ValencyTarget {
                 } else if c[i4] > 0 {
                     c[i5] += 1;
                     c[i4] -= 1;
-                } else {
+                } else if c[i5] > 0 {
                     c[i5] -= 1;
                     c[i4] += 1;
                 }
+                // (else: no z = 4 or 5 node to move; adjust_valency reports the target)
             }
         }
         norm.iter().zip(c).map(|(&(z, _), k)| (z, k)).collect()
