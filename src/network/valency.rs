@@ -10,7 +10,10 @@ use rand_chacha::ChaCha8Rng;
 use super::io::{Fiber, Network, NetworkError};
 
 /// Target valency distribution: `fractions[k]` is the fraction of nodes with valency
-/// `min_valency + k`, renormalised to sum 1.
+/// `min_valency + k`, renormalised to sum 1. Supported: valencies ≥ 3 (the Voronoi start has
+/// 4 and a node loses at most one fiber), and — because every node of valency z > 5 joins
+/// z − 4 nodes that become z = 5 — c_5 ≥ Σ_{z>5} (z−4) c_z (the default target: 5.5 % ≥ 2.2 %).
+/// Other targets are a [`NetworkError::Config`].
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ValencyTarget {
     /// Smallest valency of the distribution (3: no dangling ends).
@@ -120,10 +123,11 @@ impl ValencyTarget {
                 } else if c[i4] > 0 {
                     c[i5] += 1;
                     c[i4] -= 1;
-                } else {
+                } else if c[i5] > 0 {
                     c[i5] -= 1;
                     c[i4] += 1;
                 }
+                // (else: no z = 4 or 5 node to move; adjust_valency reports the target)
             }
         }
         norm.iter().zip(c).map(|(&(z, _), k)| (z, k)).collect()
@@ -189,7 +193,7 @@ pub fn adjust_valency(
     let mut pool: Vec<usize> = (0..n).filter(|&i| !lowered[i]).collect();
     pool.shuffle(rng);
     let mut hubs: Vec<(u32, usize)> = counts.iter().filter(|c| c.0 > 5).copied().collect();
-    hubs.sort_by(|a, b| b.0.cmp(&a.0)); // highest valency first
+    hubs.sort_by_key(|h| std::cmp::Reverse(h.0)); // highest valency first
     let c5 = counts.iter().find(|c| c.0 == 5).map_or(0, |c| c.1);
     let fives_from_hubs: usize = hubs.iter().map(|&(z, k)| (z as usize - 4) * k).sum();
     if fives_from_hubs > c5 {
