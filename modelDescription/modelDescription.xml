@@ -229,7 +229,7 @@
     </ScalarVariable>
     <!-- index 50 -->
     <ScalarVariable name="edge_length" valueReference="600" description="Edge length of the cubic RVE" causality="parameter" variability="fixed" initial="exact">
-      <Real unit="um" start="30"/>
+      <Real unit="um" start="100"/>
     </ScalarVariable>
     <!-- index 51 -->
     <ScalarVariable name="concentration" valueReference="601" description="Collagen concentration (paper Eq. 1)" causality="parameter" variability="fixed" initial="exact">
@@ -237,7 +237,7 @@
     </ScalarVariable>
     <!-- index 52 -->
     <ScalarVariable name="internal_time_step" valueReference="602" description="Internal time step of the RVE" causality="parameter" variability="fixed" initial="exact">
-      <Real unit="s" start="0.01"/>
+      <Real unit="s" start="0.5"/>
     </ScalarVariable>
     <!-- index 53 -->
     <ScalarVariable name="residual_tolerance" valueReference="603" description="Newton tolerance on the residual force (absolute)" causality="parameter" variability="fixed" initial="exact">
@@ -260,8 +260,8 @@
       <Integer start="1"/>
     </ScalarVariable>
     <!-- index 58 -->
-    <ScalarVariable name="elements_per_fiber" valueReference="801" description="Beam elements per fiber" causality="parameter" variability="fixed" initial="exact">
-      <Integer start="2"/>
+    <ScalarVariable name="elements_per_fiber" valueReference="801" description="Beam elements per fiber (3-node Simo-Reissner elements)" causality="parameter" variability="fixed" initial="exact">
+      <Integer start="1"/>
     </ScalarVariable>
     <!-- index 59 -->
     <ScalarVariable name="strain_input" valueReference="900" description="Inputs are the Green-Lagrange strain E[i,j] instead of F[i,j]" causality="parameter" variability="fixed" initial="exact">

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The full test suite: Rust unit and integration tests (and, once the FMU lands, the fmpy tests in a
-# project-local Python virtual environment that this script creates).
+# The full test suite: Rust unit and integration tests, then the FMU tests through fmpy in the
+# project-local Python virtual environment (.venv, created by scripts/python-env.sh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo test --workspace --all-targets 2>&1
+./scripts/test-python.sh

@@ -212,6 +212,7 @@ impl RveSolver {
     /// Consistent tangent dP/dF at the current state (Pa), row-major (iJ, kL).
     pub fn tangent(&mut self) -> Result<SMatrix<f64, 9, 9>, ControlError> {
         let state = self.state.clone();
+        self.newton.prepare(&self.rve)?;
         Ok(self.rve.macroscopic_tangent(&state, self.newton.linear_solver())?)
     }
 

@@ -29,6 +29,7 @@ pub mod fmi;
 pub mod homogenize;
 pub mod host;
 pub mod linear_solver;
+pub mod material_point;
 pub mod network;
 pub mod newton;
 pub mod rotation;

@@ -223,7 +223,9 @@ impl NewtonSolver {
         &mut self.linear
     }
 
-    fn prepare<P: NonlinearProblem>(&mut self, problem: &P) -> Result<(), NewtonError> {
+    /// Analyses the problem's pattern (once per pattern) and sizes the work arrays: needed
+    /// before using [`Self::linear_solver`] on the problem's matrices outside a solve.
+    pub fn prepare<P: NonlinearProblem>(&mut self, problem: &P) -> Result<(), NewtonError> {
         let pattern = problem.pattern();
         let key = (pattern.num_dofs(), pattern.nnz());
         if self.analysed_for != Some(key) {

@@ -508,6 +508,15 @@ impl NonlinearProblem for Rve {
     fn begin_step(&mut self, state: &mut RveState, lambda0: f64, lambda1: f64) {
         let f0 = self.f_at(lambda0);
         let f1 = self.f_at(lambda1);
+        self.step.dt = (lambda1 - lambda0) * self.duration;
+        // Drag tensors from the converged state of the last step (before the predictor), so
+        // that they do not depend on the new F: the step's algorithmic tangent stays exact.
+        if let Dynamics::Overdamped { viscosity } = self.dynamics {
+            let (ct, cr) = self.drag_tensors(state, viscosity);
+            self.step.translational_drag = ct;
+            self.step.rotational_drag = cr;
+            state.time += self.step.dt;
+        }
         // Affine predictor: keep the fluctuation w = x − F·X.
         let df = f1 - f0;
         for (x, xr) in state.nodes.positions.iter_mut().zip(&self.reference_positions) {
@@ -517,13 +526,6 @@ impl NonlinearProblem for Rve {
         self.step.triads.clone_from(&state.nodes.triads);
         self.step.f = f1;
         state.f = f1;
-        self.step.dt = (lambda1 - lambda0) * self.duration;
-        if let Dynamics::Overdamped { viscosity } = self.dynamics {
-            let (ct, cr) = self.drag_tensors(state, viscosity);
-            self.step.translational_drag = ct;
-            self.step.rotational_drag = cr;
-            state.time += self.step.dt;
-        }
     }
 
     fn evaluate(

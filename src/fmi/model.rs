@@ -3,9 +3,7 @@
 //! The FMI layer knows nothing of beams. It drives any [`MaterialPoint`]: a model that, given the
 //! macroscopic deformation gradient F held over a communication step, advances its hidden state and
 //! reports the homogenised stresses and their consistent tangent. The real model is the periodic
-//! RVE of collagen fibers; it is registered in exactly one place, [`rve_material_point`], which the
-//! RVE's owner fills in. Until then that function returns [`ModelError::NotAvailable`], so no code
-//! path claims RVE physics that is not there.
+//! RVE of collagen fibers; it is registered in exactly one place, [`rve_material_point`].
 //!
 //! A second, clearly non-default model ships for FMI hosts that want to test their coupling: the
 //! compressible neo-Hookean material point [`NeoHookean`] (`model = "neo-hookean"`), an analytic
@@ -223,14 +221,9 @@ pub fn default_factory() -> ModelFactory {
     rve_material_point
 }
 
-/// Builds the RVE material point. **To be filled by the RVE's owner**: until the RVE is wired in,
-/// it refuses with [`ModelError::NotAvailable`] so that no host mistakes anything else for the RVE.
-pub fn rve_material_point(_p: &ModelParameters) -> Result<Box<dyn MaterialPoint>, ModelError> {
-    Err(ModelError::NotAvailable(
-        "the RVE material point is not registered in this build yet; set the parameter \
-         model = \"neo-hookean\" to test a coupling with the analytic neo-Hookean material point"
-            .into(),
-    ))
+/// Builds the RVE material point ([`crate::material_point::RveMaterialPoint`]).
+pub fn rve_material_point(p: &ModelParameters) -> Result<Box<dyn MaterialPoint>, ModelError> {
+    crate::material_point::build(p)
 }
 
 /// Builds the neo-Hookean test model from `neo_hookean.mu` and `neo_hookean.lambda`.

@@ -341,7 +341,7 @@ fn build_table() -> Vec<Variable> {
         600,
         "edge_length",
         Param::EdgeLength,
-        30.0,
+        100.0,
         "um",
         "Edge length of the cubic RVE",
     ));
@@ -357,7 +357,7 @@ fn build_table() -> Vec<Variable> {
         602,
         "internal_time_step",
         Param::InternalTimeStep,
-        0.01,
+        0.5,
         "s",
         "Internal time step of the RVE",
     ));
@@ -415,8 +415,8 @@ fn build_table() -> Vec<Variable> {
         801,
         "elements_per_fiber",
         Param::ElementsPerFiber,
-        2,
-        "Beam elements per fiber",
+        1,
+        "Beam elements per fiber (3-node Simo-Reissner elements)",
     ));
     v.push(Variable {
         name: "strain_input".into(),

@@ -1,0 +1,98 @@
+//! The RVE as the FMU's material point: rollback reproduces outputs bit for bit, the reported
+//! tangent is the derivative of the step map (rollback finite differences), and a network file
+//! parameter builds the model through the FMU's factory.
+
+use nalgebra::{Matrix3, Vector3};
+
+use homeostat::beam::BeamSection;
+use homeostat::control::RveSolver;
+use homeostat::fmi::model::{rve_material_point, MaterialPoint};
+use homeostat::material_point::{RveMaterialPoint, WATER_VISCOSITY};
+use homeostat::network::{Fiber, Network};
+use homeostat::newton::NewtonConfig;
+use homeostat::rve::{self, Discretisation, Dynamics, Rve};
+
+fn point() -> RveMaterialPoint {
+    let g = rve::random_geometry(20, Vector3::new(10.0, 10.0, 10.0), 3, 5);
+    let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Dynamics::Overdamped { viscosity: WATER_VISCOSITY }).unwrap();
+    RveMaterialPoint::new(RveSolver::new(rve, NewtonConfig::default()), 0.05).unwrap()
+}
+
+fn f1() -> Matrix3<f64> {
+    Matrix3::new(1.02, 0.01, 0.0, 0.0, 0.99, 0.005, 0.01, 0.0, 1.01)
+}
+
+#[test]
+fn restore_then_step_reproduces_outputs_bit_for_bit() {
+    let mut m = point();
+    m.do_step(&f1(), 0.0, 0.1).unwrap();
+    let saved = m.save_state();
+    let mut f2 = f1();
+    f2[(2, 2)] = 1.03;
+    m.do_step(&f2, 0.1, 0.1).unwrap();
+    let (p, s, w, a) = (m.stress_pk1(), m.stress_cauchy(), m.energy_density(), m.tangent());
+    m.do_step(&Matrix3::identity(), 0.2, 0.1).unwrap();
+    m.restore_state(&saved).unwrap();
+    m.do_step(&f2, 0.1, 0.1).unwrap();
+    assert_eq!(m.stress_pk1(), p);
+    assert_eq!(m.stress_cauchy(), s);
+    assert_eq!(m.energy_density(), w);
+    assert_eq!(m.tangent(), a);
+    assert!(m.restore_state(b"garbage").is_err());
+    let mut truncated = saved.clone();
+    truncated.pop();
+    assert!(m.restore_state(&truncated).is_err());
+}
+
+#[test]
+fn tangent_matches_rollback_finite_differences() {
+    let mut m = point();
+    m.do_step(&f1(), 0.0, 0.1).unwrap();
+    let saved = m.save_state();
+    let f2 = Matrix3::new(1.03, 0.01, 0.0, 0.0, 0.99, 0.005, 0.01, 0.0, 1.02);
+    m.do_step(&f2, 0.1, 0.05).unwrap();
+    let a = m.tangent();
+    let h = 1e-6;
+    let mut worst: f64 = 0.0;
+    for col in 0..9 {
+        let mut p = [Matrix3::zeros(); 2];
+        for (k, sign) in [1.0, -1.0].iter().enumerate() {
+            m.restore_state(&saved).unwrap();
+            let mut fp = f2;
+            fp[(col / 3, col % 3)] += sign * h;
+            m.do_step(&fp, 0.1, 0.05).unwrap();
+            p[k] = m.stress_pk1();
+        }
+        let fd = (p[0] - p[1]) / (2.0 * h);
+        for row in 0..9 {
+            worst = worst.max((fd[(row / 3, row % 3)] - a[(row, col)]).abs() / a.amax());
+        }
+    }
+    assert!(worst < 1e-4, "algorithmic tangent vs rollback finite differences: {worst:.3e}");
+}
+
+#[test]
+fn the_fmu_factory_builds_the_rve_from_a_network_file() {
+    let g = rve::random_geometry(20, Vector3::new(10.0, 10.0, 10.0), 3, 9);
+    let net = Network {
+        box_size: [10.0; 3],
+        nodes: g.nodes.iter().map(|x| [x.x, x.y, x.z]).collect(),
+        fibers: g.fibers.iter().map(|&(a, b, shift)| Fiber { a, b, shift }).collect(),
+        generator: None,
+    };
+    let dir = std::env::temp_dir().join(format!("homeostat-mp-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("net.json");
+    net.write_json(&path).unwrap();
+    let mut p = homeostat::fmi::variables::ParameterValues::start().to_model_parameters(None).unwrap();
+    p.network_file = Some(path.clone());
+    let mut m = rve_material_point(&p).unwrap();
+    assert_eq!(m.stress_pk1(), Matrix3::zeros());
+    m.do_step(&f1(), 0.0, 1.0).unwrap();
+    let s = m.stress_pk1();
+    assert!(s.iter().all(|v| v.is_finite()) && s[(0, 0)] > 0.0, "{s}");
+    p.scene = "no-such-scene".into();
+    let err = rve_material_point(&p).err().unwrap().to_string();
+    assert!(err.contains("scene"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
