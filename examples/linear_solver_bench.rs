@@ -18,7 +18,9 @@
 use clap::Parser;
 use faer::sparse::{SparseColMat, Triplet};
 use faer::Par;
-use homeostat::linear_solver::{Factorization, LinearSolver, LinearSolverConfig, Ordering};
+use homeostat::linear_solver::{
+    Factorization, KrylovConfig, LinearSolver, LinearSolverConfig, Ordering,
+};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::io::{BufRead, BufReader, Write};
@@ -67,6 +69,9 @@ struct Args {
     /// exceeds this many seconds per factorisation.
     #[arg(long, default_value_t = 400.0)]
     max_factor_seconds: f64,
+    /// LU configurations are only analysed (nnz bound, analyse time) above this many DOFs.
+    #[arg(long, default_value_t = 1e12)]
+    lu_factor_max_dofs: f64,
     /// Python interpreter with scipy and scikit-sparse; without it SciPy is not run.
     #[arg(long)]
     python: Option<PathBuf>,
@@ -449,8 +454,12 @@ fn write_matrix_market(a: &SparseColMat<usize, f64>, path: &Path) -> std::io::Re
 // Timing
 // ---------------------------------------------------------------------------------------------
 
-fn parse_config(s: &str) -> (Factorization, Ordering) {
-    match s {
+fn parse_config(s: &str) -> (Factorization, Ordering, bool) {
+    let (s, krylov) = match s.strip_suffix("-gmres") {
+        Some(base) => (base, true),
+        None => (s, false),
+    };
+    let (f, o) = match s {
         "lu-amd" => (Factorization::Lu, Ordering::Amd),
         "lu-nd" => (Factorization::Lu, Ordering::NestedDissection),
         "lu-colamd" => (Factorization::Lu, Ordering::Colamd),
@@ -461,7 +470,8 @@ fn parse_config(s: &str) -> (Factorization, Ordering) {
         "ldlt-amd" => (Factorization::Ldlt, Ordering::Amd),
         "ldlt-nd" => (Factorization::Ldlt, Ordering::NestedDissection),
         other => panic!("unknown config {other}"),
-    }
+    };
+    (f, o, krylov)
 }
 
 fn matvec(a: &SparseColMat<usize, f64>, x: &[f64], sym: bool) -> Vec<f64> {
@@ -500,9 +510,10 @@ fn run_faer(
     prev: Option<(usize, f64)>,
     base: &Row,
 ) -> (Vec<Row>, Option<f64>) {
-    let (f, o) = parse_config(name);
+    let (f, o, krylov) = parse_config(name);
     let n = k.nrows();
-    let sym = !matches!(f, Factorization::Lu | Factorization::LuSimplicial);
+    // with GMRES the symmetric factorisations solve K itself
+    let sym = !krylov && !matches!(f, Factorization::Lu | Factorization::LuSimplicial);
     let mut rows = Vec::new();
     let mk = |threads: usize| Row {
         solver: format!(
@@ -510,7 +521,9 @@ fn run_faer(
             match f {
                 Factorization::Lu => "LU",
                 Factorization::LuSimplicial => "LU simpl.",
+                Factorization::Cholesky if krylov => "LLᵀ+GMRES",
                 Factorization::Cholesky => "LLᵀ",
+                Factorization::Ldlt if krylov => "LDLᵀ+GMRES",
                 Factorization::Ldlt => "LDLᵀ",
             }
         ),
@@ -539,6 +552,7 @@ fn run_faer(
         factorization: f,
         ordering: o,
         min_rcond: None,
+        krylov: krylov.then(KrylovConfig::default),
         ..Default::default()
     });
     if let Err(e) = solver.analyze(k.symbolic()) {
@@ -549,7 +563,22 @@ fn run_faer(
     }
     let analyze_s = solver.counters().analyze_seconds;
     let mut nnz_factor = solver.counters().nnz_factor;
-    let gb = nnz_factor as f64 * 8.0 / 1e9;
+    let is_lu = matches!(f, Factorization::Lu | Factorization::LuSimplicial);
+    // faer's supernodal LU needs several times its nnz bound in storage and workspace (a 1e5-DOF
+    // run with a 7 GB bound reached 23 GB): guard it with a margin
+    let gb = nnz_factor as f64 * 8.0 / 1e9 * if is_lu { 3.0 } else { 1.0 };
+    if is_lu && n as f64 > args.lu_factor_max_dofs {
+        let mut r = mk(threads[0]);
+        r.analyze_s = Some(analyze_s);
+        r.nnz_factor = Some(nnz_factor);
+        r.note = format!("analysed only (LU above {} DOFs)", args.lu_factor_max_dofs);
+        eprintln!(
+            "  {} {}: analyse {analyze_s:.3} s, nnz bound {nnz_factor}, not factored",
+            r.solver, r.ordering
+        );
+        rows.push(r);
+        return (rows, None);
+    }
     if gb > args.max_factor_gb {
         let mut r = mk(threads[0]);
         r.analyze_s = Some(analyze_s);
@@ -595,14 +624,17 @@ fn run_faer(
         r.factor_all_s = times.clone();
         r.solve_s = Some(median(&solves));
         r.residual = Some(rel_residual(k, &x, &b, sym));
+        if krylov {
+            r.note = format!("{} GMRES it.; ", solver.counters().last_krylov_iterations);
+        }
         match &first_solution {
             None => first_solution = Some(x.clone()),
             Some(x1) => {
                 let same = x1.iter().zip(&x).all(|(p, q)| p.to_bits() == q.to_bits());
-                r.note = if same {
-                    "solution bitwise = 1 thread".into()
+                r.note += if same {
+                    "solution bitwise = 1 thread"
                 } else {
-                    "solution differs from 1 thread".into()
+                    "solution differs from 1 thread"
                 };
             }
         }

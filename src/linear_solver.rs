@@ -96,6 +96,32 @@ pub struct LinearSolverConfig {
     /// costs a few solves. This is the only numerical-singularity test of LU, whose pivots
     /// faer does not expose.
     pub min_rcond: Option<f64>,
+    /// With LLᵀ/LDLᵀ: solve the true system K·x = b by GMRES preconditioned with the
+    /// factorisation of ½(K+Kᵀ), instead of solving ½(K+Kᵀ)·x = b. Ignored by LU.
+    pub krylov: Option<KrylovConfig>,
+}
+
+/// Right-preconditioned restarted GMRES(m) on K with the symmetric factorisation as
+/// preconditioner: exact Newton steps at the price of one LLᵀ of ½(K+Kᵀ) plus a few solves,
+/// converging fast when the skew part of K is small against its symmetric part.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct KrylovConfig {
+    /// Target relative residual ‖K·x − b‖₂ / ‖b‖₂ (dimensionless).
+    pub tolerance: f64,
+    /// Maximum GMRES iterations (preconditioned matrix–vector products) per right-hand side.
+    pub max_iterations: usize,
+    /// Restart length m of GMRES(m).
+    pub restart: usize,
+}
+
+impl Default for KrylovConfig {
+    fn default() -> Self {
+        Self {
+            tolerance: 1e-12,
+            max_iterations: 200,
+            restart: 40,
+        }
+    }
 }
 
 impl Default for LinearSolverConfig {
@@ -107,6 +133,7 @@ impl Default for LinearSolverConfig {
             par: Par::Seq,
             pivot_tolerance: 1e-12,
             min_rcond: Some(1e-12),
+            krylov: None,
         }
     }
 }
@@ -231,6 +258,14 @@ pub enum LinearSolverError {
     /// Allocation of the factor or scratch memory failed.
     #[error("out of memory while allocating factor or scratch storage")]
     OutOfMemory,
+    /// GMRES did not reach the tolerance within the iteration limit.
+    #[error("GMRES did not converge: relative residual {relative_residual:.3e} after {iterations} iterations")]
+    KrylovNotConverged {
+        /// Iterations done.
+        iterations: usize,
+        /// Final relative residual ‖K·x − b‖₂ / ‖b‖₂.
+        relative_residual: f64,
+    },
     /// Any other failure reported by faer or METIS.
     #[error("sparse backend failure: {reason}")]
     Faer {
@@ -268,6 +303,10 @@ pub struct LinearSolverCounters {
     pub solve_seconds: f64,
     /// Last reciprocal condition estimate 1/(‖A‖₁‖A⁻¹‖₁), if computed.
     pub last_rcond: Option<f64>,
+    /// Total GMRES iterations (with [`LinearSolverConfig::krylov`]).
+    pub krylov_iterations: usize,
+    /// GMRES iterations of the last right-hand side.
+    pub last_krylov_iterations: usize,
 }
 
 const NONE: usize = usize::MAX;
@@ -461,6 +500,8 @@ struct Analysis {
     factor_mem: MemBuffer,
     solve_mem: MemBuffer,
     solve_mem_cols: usize,
+    /// Values of K, kept for the GMRES matrix–vector products (empty without Krylov).
+    k_values: Vec<f64>,
 }
 
 /// Sparse direct solver with a kept symbolic analysis, factor storage and scratch memory.
@@ -696,6 +737,7 @@ impl LinearSolver {
             factor_mem,
             solve_mem,
             solve_mem_cols: 1,
+            k_values: Vec::new(),
         });
         self.counters.analyze_count += 1;
         self.counters.analyze_seconds += t0.elapsed().as_secs_f64();
@@ -1005,6 +1047,10 @@ impl LinearSolver {
                 }
             }
         }
+        if cfg.krylov.is_some() && matches!(an.kernel, Kernel::Symmetric { .. }) {
+            an.k_values.clear();
+            an.k_values.extend_from_slice(a_val);
+        }
         // Numerical singularity test by the 1-norm condition estimate (the only one for LU).
         if let Some(min_rcond) = cfg.min_rcond {
             let tc = Instant::now();
@@ -1060,9 +1106,35 @@ impl LinearSolver {
             an.solve_mem = alloc(solve_scratch(&an.kernel, n, k, par))?;
             an.solve_mem_cols = k;
         }
-        solve_raw(an, rhs.rb_mut(), par, false);
+        let krylov = match (&an.kernel, self.config.krylov) {
+            (Kernel::Symmetric { .. }, Some(kc)) => Some(kc),
+            _ => None,
+        };
+        let result = match krylov {
+            None => {
+                solve_raw(an, rhs.rb_mut(), par, false);
+                Ok(())
+            }
+            Some(kc) => (0..k).try_for_each(|j| {
+                let mut col: Vec<f64> = (0..n).map(|i| rhs[(i, j)]).collect();
+                let it = gmres(an, &mut col, kc);
+                let iters = match it {
+                    Ok(i) => i,
+                    Err(LinearSolverError::KrylovNotConverged { iterations, .. }) => iterations,
+                    Err(_) => 0,
+                };
+                self.counters.krylov_iterations += iters;
+                self.counters.last_krylov_iterations = iters;
+                it?;
+                for i in 0..n {
+                    rhs[(i, j)] = col[i];
+                }
+                Ok(())
+            }),
+        };
         self.counters.solve_count += k;
         self.counters.solve_seconds += t0.elapsed().as_secs_f64();
+        result?;
         check_finite(rhs.rb(), NonFiniteLocation::Solution)
     }
 
@@ -1374,6 +1446,127 @@ fn solve_raw(an: &mut Analysis, rhs: MatMut<'_, f64>, par: Par, transpose: bool)
             } else {
                 LltRef::new(symbolic, l_values).solve_in_place_with_conj(Conj::No, rhs, par, stack);
             }
+        }
+    }
+}
+
+/// y = K·x with the kept values of K.
+fn k_matvec(an: &Analysis, x: &[f64], y: &mut [f64]) {
+    y.iter_mut().for_each(|v| *v = 0.0);
+    let p = &an.pattern;
+    for j in 0..p.n {
+        let xj = x[j];
+        for k in p.col_ptr[j]..p.col_ptr[j + 1] {
+            y[p.row_idx[k]] += an.k_values[k] * xj;
+        }
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Right-preconditioned GMRES(m) for K·x = b, M = the held factorisation of ½(K+Kᵀ); `b` is
+/// overwritten by x. Modified Gram–Schmidt, Givens rotations, true residual at every restart.
+/// Returns the iteration count.
+fn gmres(an: &mut Analysis, b: &mut [f64], kc: KrylovConfig) -> Result<usize, LinearSolverError> {
+    let n = an.pattern.n;
+    let m = kc.restart.max(1);
+    let b_norm = dot(b, b).sqrt();
+    let mut x = vec![0.0; n];
+    if b_norm == 0.0 {
+        b.copy_from_slice(&x);
+        return Ok(0);
+    }
+    let target = kc.tolerance * b_norm;
+    let precondition = |an: &mut Analysis, v: &mut [f64]| {
+        solve_raw(
+            an,
+            MatMut::from_column_major_slice_mut(v, n, 1),
+            SOLVE_PAR,
+            false,
+        );
+    };
+    let mut r = b.to_vec();
+    let mut beta = b_norm;
+    let mut iterations = 0usize;
+    let mut w = vec![0.0; n];
+    let mut z = vec![0.0; n];
+    loop {
+        let mut v: Vec<Vec<f64>> = vec![r.iter().map(|ri| ri / beta).collect()];
+        let mut h = vec![vec![0.0f64; m]; m + 1];
+        let (mut cs, mut sn) = (vec![0.0f64; m], vec![0.0f64; m]);
+        let mut g = vec![0.0f64; m + 1];
+        g[0] = beta;
+        let mut k_done = 0;
+        for j in 0..m {
+            z.copy_from_slice(&v[j]);
+            precondition(an, &mut z);
+            k_matvec(an, &z, &mut w);
+            for (i, vi) in v.iter().enumerate() {
+                let hij = dot(&w, vi);
+                h[i][j] = hij;
+                w.iter_mut().zip(vi).for_each(|(wk, vk)| *wk -= hij * vk);
+            }
+            let h_next = dot(&w, &w).sqrt();
+            h[j + 1][j] = h_next;
+            for i in 0..j {
+                let t = cs[i] * h[i][j] + sn[i] * h[i + 1][j];
+                h[i + 1][j] = -sn[i] * h[i][j] + cs[i] * h[i + 1][j];
+                h[i][j] = t;
+            }
+            let denom = h[j][j].hypot(h[j + 1][j]);
+            if denom == 0.0 || !denom.is_finite() {
+                break;
+            }
+            cs[j] = h[j][j] / denom;
+            sn[j] = h[j + 1][j] / denom;
+            h[j][j] = denom;
+            h[j + 1][j] = 0.0;
+            g[j + 1] = -sn[j] * g[j];
+            g[j] *= cs[j];
+            iterations += 1;
+            k_done = j + 1;
+            if g[j + 1].abs() <= target || iterations >= kc.max_iterations || h_next == 0.0 {
+                break;
+            }
+            v.push(w.iter().map(|wk| wk / h_next).collect());
+        }
+        // x += M⁻¹ V y with H y = g (upper triangular, k_done × k_done)
+        let mut y = vec![0.0f64; k_done];
+        for i in (0..k_done).rev() {
+            let s: f64 = ((i + 1)..k_done).map(|l| h[i][l] * y[l]).sum();
+            y[i] = (g[i] - s) / h[i][i];
+        }
+        z.iter_mut().for_each(|zk| *zk = 0.0);
+        for (yi, vi) in y.iter().zip(&v) {
+            z.iter_mut().zip(vi).for_each(|(zk, vk)| *zk += yi * vk);
+        }
+        precondition(an, &mut z);
+        x.iter_mut().zip(&z).for_each(|(xk, zk)| *xk += zk);
+        k_matvec(an, &x, &mut w);
+        r.iter_mut()
+            .zip(b.iter())
+            .zip(&w)
+            .for_each(|((rk, bk), wk)| *rk = bk - wk);
+        beta = dot(&r, &r).sqrt();
+        if !beta.is_finite() {
+            return Err(LinearSolverError::NonFinite {
+                location: NonFiniteLocation::Solution,
+                row: x.iter().position(|v| !v.is_finite()).unwrap_or(0),
+                col: 0,
+                value: f64::NAN,
+            });
+        }
+        if beta <= target {
+            b.copy_from_slice(&x);
+            return Ok(iterations);
+        }
+        if iterations >= kc.max_iterations || k_done == 0 {
+            return Err(LinearSolverError::KrylovNotConverged {
+                iterations,
+                relative_residual: beta / b_norm,
+            });
         }
     }
 }
@@ -1766,6 +1959,46 @@ mod tests {
                 assert!(rel_residual(&a, &x, &b) > 1e-6, "A itself is not symmetric");
             }
         }
+    }
+
+    #[test]
+    fn krylov_on_symmetric_factor_solves_the_nonsymmetric_system() {
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let n_nodes = 150;
+        let edges = random_edges(n_nodes, 2, &mut rng);
+        let a = block_matrix(n_nodes, &edges, false, true, 0.0, &mut rng);
+        let x_true: Vec<f64> = (0..a.nrows())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let b = matvec(&a, &x_true);
+        for f in [Factorization::Cholesky, Factorization::Ldlt] {
+            for o in [Ordering::Amd, Ordering::NestedDissection] {
+                let c = LinearSolverConfig {
+                    krylov: Some(KrylovConfig::default()),
+                    ..cfg(f, o)
+                };
+                let x = solve_once(c, &a, &b).unwrap();
+                let res = rel_residual(&a, &x, &b);
+                assert!(res <= 1e-12, "{f:?}/{o:?}: residual of K x = b is {res:e}");
+            }
+        }
+        // too few iterations allowed: a reported failure, not a wrong answer
+        let kc = KrylovConfig {
+            max_iterations: 1,
+            restart: 1,
+            tolerance: 1e-14,
+        };
+        let mut s = LinearSolver::new(LinearSolverConfig {
+            krylov: Some(kc),
+            ..cfg(Factorization::Cholesky, Ordering::Amd)
+        });
+        s.analyze(a.symbolic()).unwrap();
+        s.factor(a.as_ref()).unwrap();
+        let mut x = b.clone();
+        assert!(matches!(
+            s.solve_in_place(&mut x),
+            Err(LinearSolverError::KrylovNotConverged { iterations: 1, .. })
+        ));
     }
 
     #[test]
