@@ -607,14 +607,17 @@ fn run_faer(
             times.push(t0.elapsed().as_secs_f64());
             x.copy_from_slice(&b);
             let t0 = Instant::now();
-            solver.solve_in_place(&mut x).expect("solve");
+            if let Err(e) = solver.solve_in_place(&mut x) {
+                failed = Some(e);
+                break;
+            }
             solves.push(t0.elapsed().as_secs_f64());
         }
         let mut r = mk(th);
         r.analyze_s = Some(analyze_s);
         r.nnz_factor = Some(nnz_factor);
         if let Some(e) = failed {
-            r.note = format!("factor failed: {e}");
+            r.note = format!("failed: {e}");
             rows.push(r);
             continue;
         }

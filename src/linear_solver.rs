@@ -116,8 +116,10 @@ pub struct KrylovConfig {
 
 impl Default for KrylovConfig {
     fn default() -> Self {
+        // 1e-10: the round-off floor of the residual of a direct solve of these tangents
+        // (condition numbers ~1e6–1e7) is ~5e-12, which GMRES cannot beat.
         Self {
-            tolerance: 1e-12,
+            tolerance: 1e-10,
             max_iterations: 200,
             restart: 40,
         }
@@ -1974,7 +1976,10 @@ mod tests {
         for f in [Factorization::Cholesky, Factorization::Ldlt] {
             for o in [Ordering::Amd, Ordering::NestedDissection] {
                 let c = LinearSolverConfig {
-                    krylov: Some(KrylovConfig::default()),
+                    krylov: Some(KrylovConfig {
+                        tolerance: 1e-12,
+                        ..Default::default()
+                    }),
                     ..cfg(f, o)
                 };
                 let x = solve_once(c, &a, &b).unwrap();
