@@ -15,6 +15,8 @@
 //! non-symmetric part of the Simo–Reissner tangent away from equilibrium. Same pattern (6×6
 //! node blocks, structurally symmetric), same magnitudes, same conditioning class.
 
+#![allow(clippy::needless_range_loop)] // dense 12×12 element algebra reads best indexed
+
 use clap::Parser;
 use faer::sparse::{SparseColMat, Triplet};
 use faer::Par;

@@ -16,6 +16,10 @@
 //! elsewhere). LDLᵀ reports the inertia: by Sylvester's law the count of negative pivots equals
 //! the count of negative eigenvalues, which flags buckling.
 //!
+//! For an exact Newton step on the non-symmetric K at the price of the symmetric factorisation,
+//! [`LinearSolverConfig::krylov`] runs GMRES on K preconditioned by the LLᵀ/LDLᵀ of ½(K+Kᵀ).
+//! Measured costs and the default choice: `docs/BENCHMARKS.md`, section "Sparse linear solver".
+//!
 //! Failures are values ([`LinearSolverError`]): non-finite input, pattern changes, zero or tiny
 //! pivots, an estimated reciprocal condition number below a threshold (Hager–Higham 1-norm
 //! estimator, as LAPACK's `xGECON`), loss of positive definiteness, non-finite solutions. No
@@ -1456,8 +1460,7 @@ fn solve_raw(an: &mut Analysis, rhs: MatMut<'_, f64>, par: Par, transpose: bool)
 fn k_matvec(an: &Analysis, x: &[f64], y: &mut [f64]) {
     y.iter_mut().for_each(|v| *v = 0.0);
     let p = &an.pattern;
-    for j in 0..p.n {
-        let xj = x[j];
+    for (j, &xj) in x.iter().enumerate().take(p.n) {
         for k in p.col_ptr[j]..p.col_ptr[j + 1] {
             y[p.row_idx[k]] += an.k_values[k] * xj;
         }
@@ -2161,6 +2164,56 @@ mod tests {
                     )
                 }
                 other => panic!("{f:?}/{o:?}: expected Singular, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn exact_cancellation_is_singular_and_never_panics() {
+        // node 5's diagonal block is all ones (rank 1) and uncoupled: elimination meets an
+        // exactly zero pivot in the middle of a front (0/0 in LU), not a zero row or column
+        let mut rng = ChaCha8Rng::seed_from_u64(14);
+        let n_nodes = 30;
+        let edges: Vec<(usize, usize)> = random_edges(n_nodes, 2, &mut rng)
+            .into_iter()
+            .filter(|&(a, b)| a != 5 && b != 5)
+            .collect();
+        for (f, o) in ALL {
+            let mut a = block_matrix(n_nodes, &edges, !is_lu(f), true, 0.0, &mut rng);
+            let (sym, val) = a.parts_mut();
+            for j in 30..36 {
+                for k in sym.col_ptr()[j]..sym.col_ptr()[j + 1] {
+                    val[k] = 1.0;
+                }
+            }
+            for min_rcond in [Some(1e-12), None] {
+                let mut s = LinearSolver::new(LinearSolverConfig {
+                    min_rcond,
+                    ..cfg(f, o)
+                });
+                s.analyze(a.symbolic()).unwrap();
+                match s.factor(a.as_ref()) {
+                    Err(LinearSolverError::Singular { .. }) => {}
+                    // without the condition estimate LU cannot see it; the solve must then
+                    // refuse to return the NaN/inf it produces
+                    Ok(()) if min_rcond.is_none() && is_lu(f) => {
+                        let mut x = vec![1.0; a.nrows()];
+                        let r = s.solve_in_place(&mut x);
+                        assert!(
+                            matches!(
+                                r,
+                                Err(LinearSolverError::NonFinite {
+                                    location: NonFiniteLocation::Solution,
+                                    ..
+                                })
+                            ),
+                            "{f:?}/{o:?}: {r:?}"
+                        );
+                    }
+                    other => panic!(
+                        "{f:?}/{o:?} min_rcond {min_rcond:?}: expected Singular, got {other:?}"
+                    ),
+                }
             }
         }
     }
