@@ -2,7 +2,9 @@
 //! factorisation, solve) and per consistent tangent, against network size, with the measured
 //! scaling exponent.
 //!
-//! `cargo run --release --example rve_bench -- [--nodes 5000,20000,74000] [--solver lu|lu-simplicial|cholesky|ldlt] [--ordering nd|amd]`
+//! `cargo run --release --example rve_bench -- [--nodes 5000,20000,74000] [--solver ldlt|cholesky|lu|lu-simplicial] [--ordering nd|amd] [--no-krylov]`
+//!
+//! Default: LDLᵀ of ½(K+Kᵀ) preconditioning GMRES on K (`NewtonConfig::network`).
 //!
 //! Networks: random periodic networks of the given node counts at the paper's density
 //! (74 000 nodes in a 245 µm cube at 1.5 mg/ml, same node density for the other sizes), each
@@ -29,11 +31,12 @@ fn main() -> anyhow::Result<()> {
     if let Some(i) = args.iter().position(|a| a == "--nodes") {
         sizes = args[i + 1].split(',').map(|s| s.parse()).collect::<Result<_, _>>()?;
     }
+    let krylov = !args.iter().any(|a| a == "--no-krylov");
     let factorization = match args.iter().position(|a| a == "--solver").map(|i| args[i + 1].as_str()) {
-        None | Some("lu") => Factorization::Lu,
+        None | Some("ldlt") => Factorization::Ldlt,
+        Some("lu") => Factorization::Lu,
         Some("lu-simplicial") => Factorization::LuSimplicial,
         Some("cholesky") => Factorization::Cholesky,
-        Some("ldlt") => Factorization::Ldlt,
         Some(other) => anyhow::bail!("unknown --solver {other} (lu, lu-simplicial, cholesky, ldlt)"),
     };
     let ordering = match args.iter().position(|a| a == "--ordering").map(|i| args[i + 1].as_str()) {
@@ -41,7 +44,7 @@ fn main() -> anyhow::Result<()> {
         Some("amd") => Ordering::Amd,
         Some(other) => anyhow::bail!("unknown --ordering {other} (nd, amd)"),
     };
-    println!("solver: {factorization:?}, ordering {ordering:?}\n");
+    println!("solver: {factorization:?}, ordering {ordering:?}, GMRES on K: {krylov}\n");
     let density = 74000.0 / 245f64.powi(3);
     println!("| nodes | fibers | DOFs | assembly (s) | factor (s) | solve (s) | Newton its | s / iteration | tangent (s) |");
     println!("|---|---|---|---|---|---|---|---|---|");
@@ -51,9 +54,12 @@ fn main() -> anyhow::Result<()> {
         let g = rve::random_geometry(n, Vector3::new(edge, edge, edge), 3, 42);
         let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Dynamics::Overdamped { viscosity: 6.9e-4 })?;
         let dofs = rve.block_pattern().num_dofs();
-        let mut config = NewtonConfig { log_iterations: false, ..NewtonConfig::default() };
+        let mut config = NewtonConfig { log_iterations: false, ..NewtonConfig::network() };
         config.linear_solver.factorization = factorization;
         config.linear_solver.ordering = ordering;
+        if !krylov || matches!(factorization, Factorization::Lu | Factorization::LuSimplicial) {
+            config.linear_solver.krylov = None;
+        }
         let mut s = RveSolver::new(rve, config);
         let mut f = Matrix3::identity();
         f[(2, 2)] = 1.001;

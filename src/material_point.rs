@@ -75,7 +75,7 @@ impl RveMaterialPoint {
             residual_abs: p.residual_tolerance,
             increment_abs: p.increment_tolerance,
             log_iterations: false,
-            ..NewtonConfig::default()
+            ..NewtonConfig::network()
         };
         Self::new(RveSolver::new(rve, config), p.internal_time_step)
     }

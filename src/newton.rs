@@ -17,7 +17,7 @@
 use std::time::Instant;
 
 use crate::assembly::BlockPattern;
-use crate::linear_solver::{Factorization, LinearSolver, LinearSolverConfig, LinearSolverError};
+use crate::linear_solver::{Factorization, KrylovConfig, LinearSolver, LinearSolverConfig, LinearSolverError};
 
 /// A nonlinear system r(X; λ) = 0 on a fixed sparsity pattern.
 pub trait NonlinearProblem {
@@ -107,11 +107,31 @@ impl Default for NewtonConfig {
             min_step_fraction: 1e-6,
             growth: 1.5,
             divergence_factor: 1e6,
-            // LU of the consistent (non-symmetric) tangent: quadratic convergence far from
-            // equilibrium and no breakdown on indefinite tangents (buckling, snap-through),
-            // where a Cholesky of the symmetric part fails (see docs/BENCHMARKS.md).
+            // LU of the consistent (non-symmetric) tangent: exact Newton steps and no
+            // breakdown on indefinite or nearly singular symmetric parts (the roll-up's symmetric
+            // part is singular at the half circle). Fine for small structures; networks use
+            // [`NewtonConfig::network`].
             linear_solver: LinearSolverConfig { factorization: Factorization::Lu, ..LinearSolverConfig::default() },
             log_iterations: true,
+        }
+    }
+}
+
+impl NewtonConfig {
+    /// Settings for fiber networks (10⁴–10⁶ unknowns): LDLᵀ of the symmetric part ½(K+Kᵀ)
+    /// with a nested-dissection ordering as the preconditioner of GMRES on the consistent
+    /// tangent K. Exact Newton steps at a fraction of LU's cost: faer's LU of K costs 15–40× a
+    /// symmetric factorisation and reserves a worst-case fill (measured in
+    /// `docs/BENCHMARKS.md`); LDLᵀ, unlike Cholesky, accepts the indefinite tangents of
+    /// buckled or snapping networks.
+    pub fn network() -> Self {
+        Self {
+            linear_solver: LinearSolverConfig {
+                factorization: Factorization::Ldlt,
+                krylov: Some(KrylovConfig::default()),
+                ..LinearSolverConfig::default()
+            },
+            ..Self::default()
         }
     }
 }

@@ -268,3 +268,19 @@ fn polar_decomposition_and_path_keep_det_positive_through_large_rotations() {
     }
     assert!((rv.f_at(1.0) - f).amax() == 0.0);
 }
+
+#[test]
+fn network_solver_settings_give_the_same_stress_and_tangent() {
+    // LDLᵀ-preconditioned GMRES on K (the network default) against LU of K.
+    let g = small_network();
+    let f = f_random();
+    let mut lu = quasi_static(&g);
+    lu.deform_to(&f, 2).unwrap();
+    let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Dynamics::QuasiStatic).unwrap();
+    let mut gm = RveSolver::new(rve, NewtonConfig::network());
+    gm.deform_to(&f, 2).unwrap();
+    let (p1, p2) = (lu.stress().unwrap(), gm.stress().unwrap());
+    assert!(rel(&p1, &p2) < 1e-8, "{p1} vs {p2}");
+    let (a1, a2) = (lu.tangent().unwrap(), gm.tangent().unwrap());
+    assert!((a1 - a2).amax() < 1e-6 * a1.amax(), "tangents differ by {:.3e}", (a1 - a2).amax() / a1.amax());
+}

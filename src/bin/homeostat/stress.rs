@@ -65,7 +65,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let geometry = RveGeometry::from_network(&network);
     let disc = Discretisation { interpolation, elements_per_fiber: args.elements_per_fiber };
     let rve = Rve::new(&geometry, BeamSection::collagen(), disc, Dynamics::QuasiStatic)?;
-    let mut solver = RveSolver::new(rve, NewtonConfig { log_iterations: false, ..NewtonConfig::default() });
+    let mut solver = RveSolver::new(rve, NewtonConfig { log_iterations: false, ..NewtonConfig::network() });
     let report = solver.deform_to(&f, args.steps)?;
     let p = solver.stress()?;
     let sigma = solver.cauchy()?;
