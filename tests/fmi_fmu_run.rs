@@ -155,13 +155,14 @@ fn fmu_run_fails_on_an_fmi_error_with_the_message() {
         err.contains("fmi2DoStep") && err.contains("det F"),
         "stderr: {err}"
     );
-    // the default model refuses honestly
+    // a model that cannot be built (the RVE with a missing network file) is reported
     let out = Command::new(env!("CARGO_BIN_EXE_fmu-run"))
         .arg(&fmu)
+        .args(["--param", "network_file=/nonexistent/net.json"])
         .output()
         .unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("RVE material point is not registered"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("network_file"), "{}", String::from_utf8_lossy(&out.stderr));
     // unknown variables are refused before instantiation
     let out = Command::new(env!("CARGO_BIN_EXE_fmu-run"))
         .arg(&fmu)

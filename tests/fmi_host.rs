@@ -347,15 +347,11 @@ fn out_of_order_calls_and_invalid_inputs() {
     );
     assert!(s.exit_initialization_mode().is_err());
     assert!(s.get_real(&[vr("P[1,1]")]).is_err());
-    // the default model is the RVE, which refuses until registered
+    // the default model is the RVE; with a missing network file it cannot be built
+    s.set_string(&[vr("network_file")], &["/nonexistent/net.json"]).unwrap();
     s.enter_initialization_mode().unwrap();
     let e = s.exit_initialization_mode().unwrap_err();
-    assert!(
-        e.messages
-            .iter()
-            .any(|m| m.contains("RVE material point is not registered")),
-        "{e}"
-    );
+    assert!(e.messages.iter().any(|m| m.contains("network_file")), "{e}");
     s.reset().unwrap();
     drop(s);
 

@@ -1201,17 +1201,16 @@ mod tests {
     }
 
     #[test]
-    fn default_model_is_refused_honestly() {
+    fn a_model_that_cannot_be_built_is_reported_and_reset_recovers() {
+        // The RVE with a network file that does not exist: the build fails at
+        // ExitInitializationMode with a message naming the parameter.
         let log: Log = Default::default();
         let mut i = Instance::instantiate(&args(GUID), sink(&log), resolver).unwrap();
+        assert_eq!(i.set_string(&[vr("network_file")], &["/nonexistent/net.json".into()]), Status::Ok);
         i.enter_initialization_mode();
         assert_eq!(i.exit_initialization_mode(), Status::Error);
         assert_eq!(i.mode(), Mode::Error);
-        assert!(log
-            .lock()
-            .unwrap()
-            .iter()
-            .any(|(_, _, m)| m.contains("RVE material point is not registered")));
+        assert!(log.lock().unwrap().iter().any(|(_, _, m)| m.contains("network_file")), "{:?}", log.lock().unwrap());
         assert_eq!(i.reset(), Status::Ok);
         assert_eq!(i.mode(), Mode::Instantiated);
     }

@@ -527,12 +527,17 @@ mod tests {
     }
 
     #[test]
-    fn rve_is_not_claimed() {
+    fn rve_factory_rejects_an_unknown_scene() {
         let f = factory_for("rve").unwrap();
-        let p = crate::fmi::variables::ParameterValues::start()
+        let mut p = crate::fmi::variables::ParameterValues::start()
             .to_model_parameters(None)
             .unwrap();
-        assert!(matches!(f(&p), Err(ModelError::NotAvailable(_))));
+        p.scene = "no-such-scene".into();
+        match f(&p) {
+            Err(ModelError::InvalidParameter { name, .. }) => assert_eq!(name, "scene"),
+            Err(e) => panic!("wrong error: {e}"),
+            Ok(_) => panic!("an unknown scene was accepted"),
+        }
         assert!(factory_for("nonsense").is_none());
     }
 }

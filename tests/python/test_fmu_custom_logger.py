@@ -58,13 +58,15 @@ def test_rejections_are_logged_with_reasons(model_description, unzipdir, vr, cal
     fmu.freeInstance()
 
 
-def test_default_model_refuses_until_the_rve_is_registered(model_description, unzipdir, callbacks):
+def test_a_model_that_cannot_be_built_is_reported(model_description, unzipdir, callbacks):
+    # The default model (the RVE) with a network file that does not exist.
     fmu = _slave(model_description, unzipdir, "rve")
     fmu.instantiate(callbacks=callbacks)
+    fmu.setString([1002], ["/nonexistent/net.json"])
     fmu.enterInitializationMode()
     with pytest.raises(FMICallException):
         fmu.exitInitializationMode()
-    assert any("RVE material point is not registered" in m for _, _, _, m in MESSAGES)
+    assert any("network_file" in m for _, _, _, m in MESSAGES)
     fmu.freeInstance()
 
 
