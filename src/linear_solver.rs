@@ -116,6 +116,11 @@ pub struct KrylovConfig {
     pub max_iterations: usize,
     /// Restart length m of GMRES(m).
     pub restart: usize,
+    /// At the iteration cap, accept the GMRES iterate as an inexact solution if its relative
+    /// residual is at most this (dimensionless; 0 disables). Newton then takes an inexact
+    /// Newton step with this forcing term instead of failing the load step; counted in
+    /// [`LinearSolverCounters::inexact_solves`].
+    pub accept_relative_residual: f64,
 }
 
 impl Default for KrylovConfig {
@@ -126,6 +131,7 @@ impl Default for KrylovConfig {
             tolerance: 1e-10,
             max_iterations: 200,
             restart: 40,
+            accept_relative_residual: 1e-6,
         }
     }
 }
@@ -264,6 +270,15 @@ pub enum LinearSolverError {
     /// Allocation of the factor or scratch memory failed.
     #[error("out of memory while allocating factor or scratch storage")]
     OutOfMemory,
+    /// Internal: GMRES stopped at its cap with an acceptable inexact iterate (never returned
+    /// to callers; see [`KrylovConfig::accept_relative_residual`]).
+    #[error("GMRES stopped after {iterations} iterations at relative residual {relative_residual:.3e} (accepted as inexact)")]
+    KrylovInexact {
+        /// Iterations done.
+        iterations: usize,
+        /// ‖K·x − b‖/‖b‖ reached.
+        relative_residual: f64,
+    },
     /// GMRES did not reach the tolerance within the iteration limit.
     #[error("GMRES did not converge: relative residual {relative_residual:.3e} after {iterations} iterations")]
     KrylovNotConverged {
@@ -285,6 +300,9 @@ pub enum LinearSolverError {
 pub struct LinearSolverCounters {
     /// Matrix dimension n (DOFs) of the analysed pattern.
     pub dimension: usize,
+    /// GMRES solves accepted as inexact at the iteration cap (see
+    /// [`KrylovConfig::accept_relative_residual`]).
+    pub inexact_solves: usize,
     /// Stored entries of the analysed pattern of K.
     pub nnz_matrix: usize,
     /// Entries of the factor(s): nnz(L) (lower triangle with diagonal) for LLᵀ/LDLᵀ; for LU the
@@ -1124,6 +1142,13 @@ impl LinearSolver {
             Some(kc) => (0..k).try_for_each(|j| {
                 let mut col: Vec<f64> = (0..n).map(|i| rhs[(i, j)]).collect();
                 let it = gmres(an, &mut col, kc);
+                let it = match it {
+                    Err(LinearSolverError::KrylovInexact { iterations, .. }) => {
+                        self.counters.inexact_solves += 1;
+                        Ok(iterations)
+                    }
+                    other => other,
+                };
                 let iters = match it {
                     Ok(i) => i,
                     Err(LinearSolverError::KrylovNotConverged { iterations, .. }) => iterations,
@@ -1567,6 +1592,10 @@ fn gmres(an: &mut Analysis, b: &mut [f64], kc: KrylovConfig) -> Result<usize, Li
             b.copy_from_slice(&x);
             return Ok(iterations);
         }
+        if (iterations >= kc.max_iterations || k_done == 0) && beta <= kc.accept_relative_residual * b_norm {
+            b.copy_from_slice(&x);
+            return Err(LinearSolverError::KrylovInexact { iterations, relative_residual: beta / b_norm });
+        }
         if iterations >= kc.max_iterations || k_done == 0 {
             return Err(LinearSolverError::KrylovNotConverged {
                 iterations,
@@ -1995,6 +2024,7 @@ mod tests {
             max_iterations: 1,
             restart: 1,
             tolerance: 1e-14,
+            accept_relative_residual: 0.0,
         };
         let mut s = LinearSolver::new(LinearSolverConfig {
             krylov: Some(kc),
@@ -2007,6 +2037,18 @@ mod tests {
             s.solve_in_place(&mut x),
             Err(LinearSolverError::KrylovNotConverged { iterations: 1, .. })
         ));
+        // …unless an inexact iterate is acceptable: then it is returned and counted.
+        let relaxed = KrylovConfig { accept_relative_residual: 1.0, ..kc };
+        let mut s = LinearSolver::new(LinearSolverConfig {
+            krylov: Some(relaxed),
+            ..cfg(Factorization::Cholesky, Ordering::Amd)
+        });
+        s.analyze(a.symbolic()).unwrap();
+        s.factor(a.as_ref()).unwrap();
+        let mut x = b.clone();
+        s.solve_in_place(&mut x).unwrap();
+        assert_eq!(s.counters().inexact_solves, 1);
+        assert!(rel_residual(&a, &x, &b) <= 1.0);
     }
 
     #[test]
