@@ -108,6 +108,11 @@ pub enum RveError {
     Assembly(#[from] assembly::AssemblyError),
 }
 
+/// The image vector L∘n of an integer shift n in a box with edge lengths L (µm).
+pub fn lattice_vector(box_lengths: &Vector3<f64>, shift: &[i32; 3]) -> Vector3<f64> {
+    Vector3::new(shift[0] as f64 * box_lengths.x, shift[1] as f64 * box_lengths.y, shift[2] as f64 * box_lengths.z)
+}
+
 /// Polar decomposition F = R·U of a deformation gradient with det F > 0: R a rotation, U
 /// symmetric positive definite (from the SVD F = W Σ Vᵀ: R = W Vᵀ, U = V Σ Vᵀ).
 pub fn polar_decomposition(f: &Matrix3<f64>) -> (Matrix3<f64>, Matrix3<f64>) {
@@ -236,8 +241,7 @@ impl Rve {
                 }
             }
             let xa = geometry.nodes[a];
-            let offset = Vector3::new(shift[0] as f64 * l.x, shift[1] as f64 * l.y, shift[2] as f64 * l.z);
-            let xb = geometry.nodes[b] + offset;
+            let xb = geometry.nodes[b] + lattice_vector(&l, &shift);
             // Nodes along the fiber with their shifts: a, interior (unshifted, positions
             // unwrapped from a), image of b.
             let mut along = Vec::with_capacity(sub + 1);
@@ -257,7 +261,7 @@ impl Rve {
                     .iter()
                     .map(|&k| {
                         let (node, s) = chunk[k];
-                        reference_positions[node] + Vector3::new(s[0] as f64 * l.x, s[1] as f64 * l.y, s[2] as f64 * l.z)
+                        reference_positions[node] + lattice_vector(&l, &s)
                     })
                     .collect();
                 let tri = vec![identity; nodes.len()];
@@ -344,12 +348,12 @@ impl Rve {
     }
 
     fn image_offset(&self, f: &Matrix3<f64>, s: &[i32; 3]) -> Vector3<f64> {
-        f * Vector3::new(s[0] as f64 * self.box_lengths.x, s[1] as f64 * self.box_lengths.y, s[2] as f64 * self.box_lengths.z)
+        f * self.lattice(s)
     }
 
     /// Reference image vector L∘n (µm).
     pub(crate) fn lattice(&self, s: &[i32; 3]) -> Vector3<f64> {
-        Vector3::new(s[0] as f64 * self.box_lengths.x, s[1] as f64 * self.box_lengths.y, s[2] as f64 * self.box_lengths.z)
+        lattice_vector(&self.box_lengths, s)
     }
 
     /// Positions and triads of an element's nodes at `state` (images placed by F).
