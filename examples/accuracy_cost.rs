@@ -4,7 +4,7 @@
 //! `cargo run --release --example accuracy_cost -- [--nodes 400]`
 //!
 //! Knobs: element type and elements per fiber (reference: 4 quadratic elements per fiber),
-//! Newton residual tolerance (reference: 1e-12), time step of the overdamped relaxation
+//! Newton residual tolerance (reference: 1e-10 pN), time step of the overdamped relaxation
 //! (reference: Δt/16 Richardson-style fine run), linear solver (must not change the answer).
 
 use std::time::Instant;
@@ -41,23 +41,23 @@ fn main() -> anyhow::Result<()> {
     println!("### Discretisation (reference: 4 quadratic elements per fiber)\n");
     println!("| element | per fiber | DOFs | ‖P − P_ref‖/‖P_ref‖ | wall (s) | Newton its |\n|---|---|---|---|---|---|");
     let fine = Discretisation { interpolation: Interpolation::Quadratic, elements_per_fiber: 4 };
-    let (p_ref, t_ref, it_ref) = solve_qs(&g, fine, NewtonConfig::default(), &f)?;
+    let (p_ref, t_ref, it_ref) = solve_qs(&g, fine, NewtonConfig::network(), &f)?;
     for (interp, counts) in [(Interpolation::Linear, vec![1, 2, 4, 8, 16]), (Interpolation::Quadratic, vec![1, 2])] {
         for k in counts {
             let disc = Discretisation { interpolation: interp, elements_per_fiber: k };
             let dofs = Rve::new(&g, BeamSection::collagen(), disc, Dynamics::QuasiStatic)?.block_pattern().num_dofs();
-            let (p, t, it) = solve_qs(&g, disc, NewtonConfig::default(), &f)?;
+            let (p, t, it) = solve_qs(&g, disc, NewtonConfig::network(), &f)?;
             println!("| {interp:?} | {k} | {dofs} | {:.3e} | {t:.3} | {it} |", rel(&p, &p_ref));
         }
     }
     println!("| Quadratic | 4 (reference) | | 0 | {t_ref:.3} | {it_ref} |");
 
-    println!("\n### Newton residual tolerance (default discretisation; reference: 1e-12 pN)\n");
+    println!("\n### Newton residual tolerance (default discretisation; reference: 1e-10 pN, near the round-off floor)\n");
     println!("| residual tolerance (pN) | ‖P − P_ref‖/‖P_ref‖ | wall (s) | Newton its |\n|---|---|---|---|");
-    let tight = NewtonConfig { residual_abs: 1e-12, residual_rel: 0.0, increment_abs: 1e-14, increment_rel: 0.0, ..NewtonConfig::default() };
+    let tight = NewtonConfig { residual_abs: 1e-10, residual_rel: 0.0, increment_abs: 1e-12, increment_rel: 0.0, ..NewtonConfig::network() };
     let (p_tol_ref, _, _) = solve_qs(&g, Discretisation::default(), tight, &f)?;
     for tol in [1e-2, 1e-4, 1e-6, 1e-8, 1e-10] {
-        let cfg = NewtonConfig { residual_abs: tol, residual_rel: 0.0, increment_abs: f64::INFINITY, increment_rel: 0.0, ..NewtonConfig::default() };
+        let cfg = NewtonConfig { residual_abs: tol, residual_rel: 0.0, increment_abs: f64::INFINITY, increment_rel: 0.0, ..NewtonConfig::network() };
         let (p, t, it) = solve_qs(&g, Discretisation::default(), cfg, &f)?;
         println!("| {tol:.0e} | {:.3e} | {t:.3} | {it} |", rel(&p, &p_tol_ref));
     }
@@ -67,7 +67,7 @@ fn main() -> anyhow::Result<()> {
     let run = |dt: f64| -> anyhow::Result<(Matrix3<f64>, f64, usize)> {
         let t = Instant::now();
         let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Dynamics::Overdamped { viscosity: 6.9e-4 })?;
-        let mut s = RveSolver::new(rve, NewtonConfig::default());
+        let mut s = RveSolver::new(rve, NewtonConfig::network());
         let mut fs = Matrix3::identity();
         fs[(2, 2)] = 1.02;
         let a = s.advance(&fs, 1.0, dt)?;

@@ -75,6 +75,7 @@ impl LoadReport {
         n.factor_seconds += r.factor_seconds;
         n.solve_seconds += r.solve_seconds;
         n.log.extend(r.log.iter().cloned());
+        n.cut_reasons.extend(r.cut_reasons.iter().cloned());
     }
 }
 

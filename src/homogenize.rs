@@ -110,9 +110,16 @@ impl Rve {
                 g[col * n..col * n + 3].fill(0.0);
             }
         }
-        // Y = K⁻¹ G.
+        // Y = K⁻¹ G, exactly: an inexact Krylov solve (acceptable for a Newton direction) is not
+        // acceptable for the tangent.
+        let inexact_before = solver.counters().inexact_solves;
         for col in 0..9 {
             solver.solve_in_place(&mut g[col * n..(col + 1) * n]).map_err(|e| ProblemError(e.to_string()))?;
+        }
+        if solver.counters().inexact_solves > inexact_before {
+            return Err(ProblemError(
+                "macroscopic tangent: the iterative solve with K did not converge to its tolerance".into(),
+            ));
         }
         // A = (D − H·Y)/V₀, H the rows of the image ends' forces.
         let mut hy = SMatrix::<f64, 9, 9>::zeros();

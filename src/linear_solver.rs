@@ -131,7 +131,11 @@ impl Default for KrylovConfig {
             tolerance: 1e-10,
             max_iterations: 200,
             restart: 40,
-            accept_relative_residual: 1e-6,
+            // An inexact Newton direction with forcing term ≤ 1e-2 still converges (linearly at
+            // worst, and GMRES converges fully near equilibrium where K ≈ ½(K+Kᵀ)); far from
+            // equilibrium on large steps GMRES preconditioned by the symmetric part can stall
+            // at ~1e-3 after 200 iterations, and failing the step there costs a step cut.
+            accept_relative_residual: 1e-2,
         }
     }
 }

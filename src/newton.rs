@@ -174,6 +174,8 @@ pub struct SolveReport {
     pub solve_seconds: f64,
     /// Per-iteration records (if `log_iterations`).
     pub log: Vec<IterationRecord>,
+    /// Why each cut step failed: (λ it aimed at, reason).
+    pub cut_reasons: Vec<(f64, String)>,
 }
 
 /// Why a path solve failed. The state is left at the last converged point (`lambda_reached`).
@@ -325,6 +327,7 @@ impl NewtonSolver {
                 StepOutcome::Failed { residual_norm, reason } => {
                     *state = saved;
                     report.step_cuts += 1;
+                    report.cut_reasons.push((target, reason.clone()));
                     easy_successes = 0;
                     step = this_step * 0.5;
                     if step < min_step {
@@ -393,9 +396,11 @@ impl NewtonSolver {
             let r_tol = cfg.residual_abs.max(cfg.residual_rel * r0);
             let du_tol = cfg.increment_abs.max(cfg.increment_rel * step_increment_sq.sqrt());
             // Converged: small residual and small last increment; or, at round-off, a last
-            // full Newton increment far below its tolerance while the residual no longer falls
-            // (the residual floor of stiff problems lies above an absolute tolerance).
-            let at_round_off = last_alpha == 1.0 && last_increment <= 1e-3 * du_tol && rn >= 0.5 * last_residual;
+            // full Newton increment below its tolerance while the residual no longer falls and
+            // is within 10⁴ of its tolerance (the round-off floor of stiff problems, e.g. short
+            // elements with EA/h ~ 1e5 pN/µm, lies above an absolute tolerance of 1e-8 pN).
+            let at_round_off =
+                last_alpha == 1.0 && last_increment <= du_tol && rn >= 0.5 * last_residual && rn <= 1e4 * r_tol;
             if (rn <= r_tol && (last_increment <= du_tol || rn == 0.0)) || at_round_off {
                 return StepOutcome::Converged { residual_norm: rn, energy };
             }
