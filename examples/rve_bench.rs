@@ -2,7 +2,9 @@
 //! factorisation, solve) and per consistent tangent, against network size, with the measured
 //! scaling exponent.
 //!
-//! `cargo run --release --example rve_bench -- [--nodes 5000,20000,74000] [--solver ldlt|cholesky|lu|lu-simplicial] [--ordering nd|amd] [--no-krylov]`
+//! `cargo run --release --example rve_bench -- [--nodes 5000,20000,74000] [--solver ldlt|cholesky|lu|lu-simplicial] [--ordering nd|amd] [--no-krylov] [--generated]`
+//!
+//! `--generated`: networks from the paper's generator (1.5 mg/ml, seed 1) instead of random ones.
 //!
 //! Default: LDLᵀ of ½(K+Kᵀ) preconditioning GMRES on K (`NewtonConfig::network`).
 //!
@@ -18,7 +20,8 @@ use homeostat::beam::BeamSection;
 use homeostat::control::RveSolver;
 use homeostat::linear_solver::{Factorization, Ordering};
 use homeostat::newton::NewtonConfig;
-use homeostat::rve::{self, Discretisation, Dynamics, Rve};
+use homeostat::network::{self, GeneratorConfig};
+use homeostat::rve::{self, Discretisation, Dynamics, Rve, RveGeometry};
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -32,6 +35,7 @@ fn main() -> anyhow::Result<()> {
         sizes = args[i + 1].split(',').map(|s| s.parse()).collect::<Result<_, _>>()?;
     }
     let krylov = !args.iter().any(|a| a == "--no-krylov");
+    let generated = args.iter().any(|a| a == "--generated");
     let factorization = match args.iter().position(|a| a == "--solver").map(|i| args[i + 1].as_str()) {
         None | Some("ldlt") => Factorization::Ldlt,
         Some("lu") => Factorization::Lu,
@@ -44,14 +48,21 @@ fn main() -> anyhow::Result<()> {
         Some("amd") => Ordering::Amd,
         Some(other) => anyhow::bail!("unknown --ordering {other} (nd, amd)"),
     };
-    println!("solver: {factorization:?}, ordering {ordering:?}, GMRES on K: {krylov}\n");
+    println!("solver: {factorization:?}, ordering {ordering:?}, GMRES on K: {krylov}, networks: {}\n", if generated { "generated (1.5 mg/ml)" } else { "random" });
     let density = 74000.0 / 245f64.powi(3);
     println!("| nodes | fibers | DOFs | assembly (s) | factor (s) | solve (s) | Newton its | s / iteration | tangent (s) |");
     println!("|---|---|---|---|---|---|---|---|---|");
     let mut points = Vec::new();
     for &n in &sizes {
         let edge = (n as f64 / density).cbrt();
-        let g = rve::random_geometry(n, Vector3::new(edge, edge, edge), 3, 42);
+        let g = if generated {
+            // The paper's generator at 1.5 mg/ml in the cube that holds about n nodes.
+            let (net, _) = network::generate(&GeneratorConfig::cube(1.5, edge, 1), None)?;
+            RveGeometry::from_network(&net)
+        } else {
+            rve::random_geometry(n, Vector3::new(edge, edge, edge), 3, 42)
+        };
+        let n = g.nodes.len();
         let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Dynamics::Overdamped { viscosity: 6.9e-4 })?;
         let dofs = rve.block_pattern().num_dofs();
         let mut config = NewtonConfig { log_iterations: false, ..NewtonConfig::network() };
