@@ -23,7 +23,7 @@ use crate::assembly::{self, BlockPattern, LocalContribution, DOFS_PER_NODE};
 use crate::beam::{BeamElement, BeamError, BeamSection, ElementOutput, Interpolation};
 use crate::newton::{NonlinearProblem, ProblemError};
 use crate::rotation;
-use crate::structure::{element_order, BeamState};
+use crate::structure::{beam_contribution, element_order, BeamState};
 
 /// Periodic network geometry: the box and the fibers between nodes (what a network file holds).
 #[derive(Clone, Debug, PartialEq)]
@@ -378,16 +378,8 @@ impl Rve {
         let mut x = [Vector3::zeros(); 3];
         let mut r = [UnitQuaternion::identity(); 3];
         self.gather(el, state, &mut x, &mut r);
-        let energy = el.beam.evaluate(&self.section, &x[..n], &r[..n], scratch, want);
-        if !energy.is_finite() {
+        if !beam_contribution(&el.beam, &self.section, &x[..n], &r[..n], scratch, out, want, false) {
             return Err(ProblemError(format!("element {e} (fiber {}): non-finite energy", el.fiber)));
-        }
-        out.num_nodes = n;
-        out.energy = energy;
-        let m = DOFS_PER_NODE * n;
-        out.residual[..m].copy_from_slice(&scratch.residual.as_slice()[..m]);
-        if want {
-            out.tangent[..m * m].copy_from_slice(&scratch.tangent.as_slice()[..m * m]);
         }
         Ok(())
     }

@@ -32,6 +32,38 @@ pub fn element_order(interpolation: Interpolation, along: &[usize]) -> Vec<usize
     }
 }
 
+/// Evaluates a beam element into an assembly contribution (energy, residual and, if `want`,
+/// the tangent — its symmetric part if `symmetric`). Returns false when the energy is not
+/// finite. Shared by every problem made of beam elements.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn beam_contribution(
+    beam: &BeamElement,
+    section: &BeamSection,
+    x: &[Vector3<f64>],
+    r: &[UnitQuaternion<f64>],
+    scratch: &mut ElementOutput,
+    out: &mut LocalContribution,
+    want: bool,
+    symmetric: bool,
+) -> bool {
+    let energy = beam.evaluate(section, x, r, scratch, want);
+    if !energy.is_finite() {
+        return false;
+    }
+    let n = x.len();
+    out.num_nodes = n;
+    out.energy = energy;
+    let m = DOFS_PER_NODE * n;
+    out.residual[..m].copy_from_slice(&scratch.residual.as_slice()[..m]);
+    if want {
+        if symmetric {
+            scratch.symmetrize();
+        }
+        out.tangent[..m * m].copy_from_slice(&scratch.tangent.as_slice()[..m * m]);
+    }
+    true
+}
+
 /// Positions and triads of all nodes: the state of a beam structure.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BeamState {
@@ -326,26 +358,8 @@ impl BeamStructure {
                     x[k] = state.positions[node];
                     r[k] = state.triads[node];
                 }
-                let section = &self.sections[el.section];
-                let energy = el.beam.evaluate(section, &x[..n], &r[..n], scratch, want);
-                if !energy.is_finite() {
+                if !beam_contribution(&el.beam, &self.sections[el.section], &x[..n], &r[..n], scratch, out, want, symmetric) {
                     return Err(ProblemError(format!("element {e}: non-finite energy")));
-                }
-                out.num_nodes = n;
-                out.energy = energy;
-                let m = DOFS_PER_NODE * n;
-                out.residual[..m].copy_from_slice(&scratch.residual.as_slice()[..m]);
-                if want {
-                    let t = scratch.tangent.as_slice();
-                    if symmetric {
-                        for j in 0..m {
-                            for i in 0..m {
-                                out.tangent[j * m + i] = 0.5 * (t[j * m + i] + t[i * m + j]);
-                            }
-                        }
-                    } else {
-                        out.tangent[..m * m].copy_from_slice(&t[..m * m]);
-                    }
                 }
                 Ok(())
             },
