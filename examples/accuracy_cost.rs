@@ -14,11 +14,12 @@ use nalgebra::{Matrix3, Vector3};
 use homeostat::beam::{BeamSection, Interpolation};
 use homeostat::control::RveSolver;
 use homeostat::newton::NewtonConfig;
-use homeostat::rve::{self, Discretisation, Dynamics, Rve, RveGeometry};
+use homeostat::effects::{drag, Effects};
+use homeostat::rve::{self, Discretisation, Rve, RveGeometry};
 
 fn solve_qs(g: &RveGeometry, disc: Discretisation, config: NewtonConfig, f: &Matrix3<f64>) -> anyhow::Result<(Matrix3<f64>, f64, usize)> {
     let t = Instant::now();
-    let rve = Rve::new(g, BeamSection::collagen(), disc, Dynamics::QuasiStatic)?;
+    let rve = Rve::new(g, BeamSection::collagen(), disc, Effects::new())?;
     let mut s = RveSolver::new(rve, config);
     let r = s.deform_to(f, 1)?;
     let p = s.stress()?;
@@ -45,7 +46,7 @@ fn main() -> anyhow::Result<()> {
     for (interp, counts) in [(Interpolation::Linear, vec![1, 2, 4, 8, 16]), (Interpolation::Quadratic, vec![1, 2])] {
         for k in counts {
             let disc = Discretisation { interpolation: interp, elements_per_fiber: k };
-            let dofs = Rve::new(&g, BeamSection::collagen(), disc, Dynamics::QuasiStatic)?.block_pattern().num_dofs();
+            let dofs = Rve::new(&g, BeamSection::collagen(), disc, Effects::new())?.block_pattern().num_dofs();
             let (p, t, it) = solve_qs(&g, disc, NewtonConfig::network(), &f)?;
             println!("| {interp:?} | {k} | {dofs} | {:.3e} | {t:.3} | {it} |", rel(&p, &p_ref));
         }
@@ -66,7 +67,7 @@ fn main() -> anyhow::Result<()> {
     println!("| Δt (s) | ‖P − P_ref‖/‖P_ref‖ | wall (s) | Newton its |\n|---|---|---|---|");
     let run = |dt: f64| -> anyhow::Result<(Matrix3<f64>, f64, usize)> {
         let t = Instant::now();
-        let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Dynamics::Overdamped { viscosity: 6.9e-4 })?;
+        let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), drag::background(6.9e-4).unwrap())?;
         let mut s = RveSolver::new(rve, NewtonConfig::network());
         let mut fs = Matrix3::identity();
         fs[(2, 2)] = 1.02;

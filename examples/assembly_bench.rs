@@ -10,7 +10,8 @@ use nalgebra::{Matrix3, Vector3};
 
 use homeostat::beam::BeamSection;
 use homeostat::newton::NonlinearProblem;
-use homeostat::rve::{self, Discretisation, Dynamics, Rve};
+use homeostat::effects::Effects;
+use homeostat::rve::{self, Discretisation, Rve};
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -27,7 +28,7 @@ fn main() -> anyhow::Result<()> {
     let density = 74000.0 / 245f64.powi(3);
     let edge = (nodes as f64 / density).cbrt();
     let g = rve::random_geometry(nodes, Vector3::new(edge, edge, edge), 3, 1);
-    let mut rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Dynamics::QuasiStatic)?;
+    let mut rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Effects::new())?;
     // A deformed state (affine predictor of a 2 % shear) so that the tangent is a generic one.
     let mut state = rve.reference_state();
     let f = Matrix3::new(1.0, 0.0, 0.02, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0);

@@ -21,7 +21,8 @@ use homeostat::control::RveSolver;
 use homeostat::linear_solver::{Factorization, Ordering};
 use homeostat::newton::NewtonConfig;
 use homeostat::network::{self, GeneratorConfig};
-use homeostat::rve::{self, Discretisation, Dynamics, Rve, RveGeometry};
+use homeostat::effects::drag;
+use homeostat::rve::{self, Discretisation, Rve, RveGeometry};
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -63,7 +64,7 @@ fn main() -> anyhow::Result<()> {
             rve::random_geometry(n, Vector3::new(edge, edge, edge), 3, 42)
         };
         let n = g.nodes.len();
-        let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Dynamics::Overdamped { viscosity: 6.9e-4 })?;
+        let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), drag::background(6.9e-4).unwrap())?;
         let dofs = rve.block_pattern().num_dofs();
         let mut config = NewtonConfig { log_iterations: false, ..NewtonConfig::network() };
         config.linear_solver.factorization = factorization;

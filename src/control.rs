@@ -6,7 +6,8 @@ use nalgebra::{DMatrix, DVector, Matrix3, SMatrix};
 
 use crate::homogenize::cauchy_stress;
 use crate::newton::{NewtonConfig, NewtonError, NewtonSolver, ProblemError, SolveReport};
-use crate::rve::{check_deformation_gradient, Dynamics, Rve, RveError, RveState};
+use crate::effects::{drag::Drag, Effect};
+use crate::rve::{check_deformation_gradient, Rve, RveError, RveState};
 
 /// Errors of loading operations. The solver's state is unchanged when one is returned.
 #[derive(Debug, thiserror::Error)]
@@ -34,7 +35,7 @@ pub enum ControlError {
 pub type StressMask = [[bool; 3]; 3];
 
 /// Mixed-control settings.
-#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MixedControlConfig {
     /// Converged when the controlled stress components are within this of their targets (Pa)…
@@ -105,6 +106,19 @@ impl RveSolver {
         &mut self.newton.config
     }
 
+    /// Runs `op`; on failure restores the state and the effects (their persistent state may
+    /// have advanced in the steps that converged before the failure).
+    fn transaction<T>(&mut self, op: impl FnOnce(&mut Self) -> Result<T, ControlError>) -> Result<T, ControlError> {
+        let state = self.state.clone();
+        let effects: Vec<Box<dyn Effect>> = self.rve.effects.clone();
+        let result = op(self);
+        if result.is_err() {
+            self.state = state;
+            self.rve.effects = effects;
+        }
+        result
+    }
+
     fn solve_from(&mut self, start: &RveState, f_end: &Matrix3<f64>, duration: f64, pieces: usize) -> Result<(RveState, SolveReport), ControlError> {
         check_deformation_gradient(f_end)?;
         self.rve.set_path(start.f, *f_end, duration)?;
@@ -132,8 +146,8 @@ impl RveSolver {
         let Some(partial) = self.partial.take() else {
             return Err(RveError::Invalid("no partial state to continue from".into()).into());
         };
-        let saved = self.rve.dynamics;
-        self.rve.dynamics = Dynamics::Overdamped { viscosity: 6.9e-4 };
+        let held = self.rve.effects.len();
+        self.rve.effects.push(Box::new(Drag::water()));
         let result = (|| -> Result<RveState, ControlError> {
             let (mut state, r) = self.solve_from(&partial, f_end, 1.0, 20)?;
             report.absorb(&r);
@@ -144,7 +158,7 @@ impl RveSolver {
             }
             Ok(state)
         })();
-        self.rve.dynamics = saved;
+        self.rve.effects.truncate(held);
         let relaxed = result?;
         let (state, r) = self.solve_from(&relaxed, f_end, 0.0, 1)?;
         report.absorb(&r);
@@ -155,9 +169,13 @@ impl RveSolver {
     /// Quasi-static: takes the state to F = `f` in `steps` equal load steps (cut automatically
     /// when needed). In overdamped mode use [`Self::advance`].
     pub fn deform_to(&mut self, f: &Matrix3<f64>, steps: usize) -> Result<LoadReport, ControlError> {
-        if !matches!(self.rve.dynamics, Dynamics::QuasiStatic) {
+        if !self.rve.is_quasi_static() {
             return Err(RveError::Invalid("deform_to is quasi-static; this RVE is overdamped (use advance)".into()).into());
         }
+        self.transaction(|s| s.deform_to_inner(f, steps))
+    }
+
+    fn deform_to_inner(&mut self, f: &Matrix3<f64>, steps: usize) -> Result<LoadReport, ControlError> {
         let start = self.state.clone();
         let mut out = LoadReport::default();
         match self.solve_from(&start, f, 0.0, steps) {
@@ -185,8 +203,8 @@ impl RveSolver {
         }
         let steps = (duration / dt - 1e-9).ceil().max(1.0) as usize;
         let start = self.state.clone();
-        let (mut state, report) = self.solve_from(&start, f_end, duration, steps)?;
-        if matches!(self.rve.dynamics, Dynamics::QuasiStatic) {
+        let (mut state, report) = self.transaction(|s| s.solve_from(&start, f_end, duration, steps))?;
+        if self.rve.is_quasi_static() {
             state.time = start.time + duration;
         }
         self.state = state;
@@ -232,9 +250,21 @@ impl RveSolver {
         duration: f64,
         config: &MixedControlConfig,
     ) -> Result<LoadReport, ControlError> {
+        self.transaction(|s| s.deform_mixed_inner(f_target, p_target, mask, steps, duration, config))
+    }
+
+    fn deform_mixed_inner(
+        &mut self,
+        f_target: &Matrix3<f64>,
+        p_target: &Matrix3<f64>,
+        mask: &StressMask,
+        steps: usize,
+        duration: f64,
+        config: &MixedControlConfig,
+    ) -> Result<LoadReport, ControlError> {
         check_deformation_gradient(f_target)?;
         let controlled: Vec<usize> = (0..9).filter(|&k| mask[k / 3][k % 3]).collect();
-        let overdamped = !matches!(self.rve.dynamics, Dynamics::QuasiStatic);
+        let overdamped = !self.rve.is_quasi_static();
         let steps = steps.max(1);
         let initial = self.state.clone();
         let p_initial = self.stress()?;
@@ -244,6 +274,9 @@ impl RveSolver {
         for s in 1..=steps {
             let lambda = s as f64 / steps as f64;
             let step_start = self.state.clone();
+            // Every outer iteration re-solves the same time step: effects restart from the
+            // step's start, so their end-of-step updates happen once per accepted step.
+            let effects_start: Vec<Box<dyn Effect>> = self.rve.effects.clone();
             // Prescribed components of F move linearly; controlled ones start from the last value.
             for k in 0..9 {
                 if !mask[k / 3][k % 3] {
@@ -255,6 +288,9 @@ impl RveSolver {
             let mut last_residual = f64::INFINITY;
             for it in 0..config.max_iterations {
                 let dt = if overdamped { duration / steps as f64 } else { 0.0 };
+                if it > 0 {
+                    self.rve.effects = effects_start.clone();
+                }
                 let (state, r) = match self.solve_from(&step_start, &f, dt, 1) {
                     Ok(v) => v,
                     Err(e) => {

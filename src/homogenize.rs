@@ -4,9 +4,10 @@
 //! With r(x; F) the residual of the (quasi-static or time-discrete) RVE equations and
 //! P(x; F) the homogenised stress, equilibrium r = 0 defines x(F), and
 //! dP/dF = ∂P/∂F|ₓ − ∂P/∂x · K⁻¹ · ∂r/∂F|ₓ = (K_FF − K_Fu K_uu⁻¹ K_uF)/V₀.
-//! F enters only through the image positions x_b + F·(L∘n) (and, in overdamped mode, through the
-//! affine background motion of the drag), so every block comes from the element tangents of
-//! the elements that cross the periodic faces plus one factorisation of K with 9 solves.
+//! F enters only through the image positions x_b + F·(L∘n) and through the effects (the drag
+//! acts on the motion relative to the affine background, see `Effect::add_f_coupling`), so
+//! every block comes from the element tangents of the elements that cross the periodic faces,
+//! the effects' couplings, and one factorisation of K with 9 solves.
 
 use nalgebra::{Matrix3, SMatrix};
 
@@ -14,7 +15,7 @@ use crate::assembly::{LocalContribution, DOFS_PER_NODE};
 use crate::beam::ElementOutput;
 use crate::linear_solver::LinearSolver;
 use crate::newton::{NonlinearProblem, ProblemError};
-use crate::rve::{Dynamics, Rve, RveState};
+use crate::rve::{Rve, RveState};
 
 /// Cauchy stress σ = P·Fᵀ / det F (Pa).
 pub fn cauchy_stress(p: &Matrix3<f64>, f: &Matrix3<f64>) -> Matrix3<f64> {
@@ -88,24 +89,10 @@ impl Rve {
                 }
             }
         }
-        if let Dynamics::Overdamped { .. } = self.dynamics {
-            if self.step.dt > 0.0 {
-                let inv_dt = 1.0 / self.step.dt;
-                for node in 0..self.num_nodes() {
-                    let c = self.step.translational_drag[node] * inv_dt;
-                    let xr = self.reference_positions[node];
-                    for k in 0..3 {
-                        for ll in 0..3 {
-                            let gcol = &mut g[voigt9(k, ll) * n..(voigt9(k, ll) + 1) * n];
-                            for i in 0..3 {
-                                gcol[node * 6 + i] -= c[(i, k)] * xr[ll];
-                            }
-                        }
-                    }
-                }
-            }
+        for e in &self.effects {
+            e.add_f_coupling(self, state, &mut g);
         }
-        if matches!(self.dynamics, Dynamics::QuasiStatic) {
+        if self.is_quasi_static() {
             for col in 0..9 {
                 g[col * n..col * n + 3].fill(0.0);
             }

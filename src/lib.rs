@@ -25,6 +25,7 @@
 pub mod assembly;
 pub mod beam;
 pub mod control;
+pub mod effects;
 pub mod fmi;
 pub mod homogenize;
 pub mod host;
@@ -32,7 +33,10 @@ pub mod linear_solver;
 pub mod material_point;
 pub mod network;
 pub mod newton;
+pub mod output;
 pub mod rotation;
 pub mod rve;
+pub mod scene;
+pub mod simulation;
 pub mod structure;
 pub mod verification;

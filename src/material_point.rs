@@ -18,10 +18,10 @@ use crate::control::RveSolver;
 use crate::fmi::model::{MaterialPoint, ModelError, ModelParameters, StepInfo, Tangent};
 use crate::network::{self, GeneratorConfig, Network};
 use crate::newton::NewtonConfig;
-use crate::rve::{Discretisation, Dynamics, Rve, RveGeometry};
+use crate::effects::drag::Drag;
+use crate::rve::{Discretisation, Rve, RveGeometry};
 
-/// Viscosity of the background fluid, water at 37 °C (Pa·s; MODEL.md §4).
-pub const WATER_VISCOSITY: f64 = 6.9e-4;
+pub use crate::effects::drag::WATER_VISCOSITY;
 
 /// Magic and version of the saved state bytes.
 const STATE_MAGIC: &[u8; 8] = b"HSTRVE01";
@@ -69,7 +69,7 @@ impl RveMaterialPoint {
         };
         let geometry = RveGeometry::from_network(&network);
         let disc = Discretisation { interpolation: Interpolation::Quadratic, elements_per_fiber: p.elements_per_fiber as usize };
-        let rve = Rve::new(&geometry, BeamSection::collagen(), disc, Dynamics::Overdamped { viscosity: WATER_VISCOSITY })
+        let rve = Rve::new(&geometry, BeamSection::collagen(), disc, vec![Box::new(Drag::water())])
             .map_err(|e| invalid("network", e.to_string()))?;
         let config = NewtonConfig {
             residual_abs: p.residual_tolerance,
@@ -86,10 +86,9 @@ impl RveMaterialPoint {
         let stress = solver.stress().map_err(|e| ModelError::InvalidState(e.to_string()))?;
         let energy = solver.energy().map_err(|e| ModelError::InvalidState(e.to_string()))?;
         // At the reference state there is no last step: the quasi-static tangent is reported.
-        let saved = solver.rve.dynamics;
-        solver.rve.dynamics = Dynamics::QuasiStatic;
+        let effects = std::mem::take(&mut solver.rve.effects);
         let tangent = solver.tangent();
-        solver.rve.dynamics = saved;
+        solver.rve.effects = effects;
         let tangent = tangent.map_err(|e| ModelError::InvalidState(e.to_string()))?;
         Ok(Self { solver, dt, stress, energy, tangent })
     }

@@ -32,6 +32,12 @@ pub trait NonlinearProblem {
     /// values at λ₁ and, optionally, a predictor.
     fn begin_step(&mut self, state: &mut Self::State, lambda0: f64, lambda1: f64);
 
+    /// Called once a step has converged (history updates, stochastic events); an error fails
+    /// the solve with the state at the end of the previous step.
+    fn end_step(&mut self, _state: &mut Self::State) -> Result<(), ProblemError> {
+        Ok(())
+    }
+
     /// Evaluates the residual at λ (constrained rows zero) into `residual` and, if requested,
     /// the tangent values (constrained rows and columns replaced by the identity). Returns the
     /// stored energy (pN·µm), informative only.
@@ -309,6 +315,18 @@ impl NewtonSolver {
             let iterations_before = report.iterations;
             match self.solve_step(problem, state, lambda, target, &mut report) {
                 StepOutcome::Converged { residual_norm, energy } => {
+                    if let Err(e) = problem.end_step(state) {
+                        *state = saved;
+                        return Err(NewtonError::NotConverged {
+                            lambda_start,
+                            lambda_end,
+                            lambda_reached: lambda,
+                            last_step: this_step,
+                            last_residual: residual_norm,
+                            reason: format!("end of step: {}", e.0),
+                            report: Box::new(report),
+                        });
+                    }
                     report.steps += 1;
                     report.final_residual_norm = residual_norm;
                     report.energy = energy;

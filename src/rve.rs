@@ -7,20 +7,18 @@
 //! sits at x_b + F·(L∘n), with the same triad as node b. This is "stretch or shear the RVE as a
 //! whole" for any multiaxial F at large strains: the fluctuation w = x − F·X is periodic.
 //!
-//! The unknowns are the nodal positions and triads at a given F. Two time modes:
-//! - quasi-static: r_int(x; F) = 0; the three rigid translations are removed by holding the
-//!   translation of node 0 (P does not depend on it);
-//! - overdamped (MODEL.md §4): C·(w − w_n)/Δt + r_int = 0, backward Euler, with the drag
-//!   of a cylinder in a viscous fluid (per unit length ζ∥ = 2πη, ζ⊥ = 4πη, about the axis
-//!   4πηr²) acting on the non-affine velocity ẇ: the background fluid is taken to deform
-//!   affinely with the box, so an affine deformation costs no drag. The drag tensors are
-//!   lumped to the nodes and frozen at the start of each step (fiber axes of the converged
-//!   state), so the step's residual and tangent are exact for that choice.
+//! The unknowns are the nodal positions and triads at a given F. Everything beyond the fiber
+//! network is an [effect](crate::effects) the RVE holds only when a scene enables it. Without a
+//! dissipative effect the RVE is quasi-static: r_int(x; F) = 0, the three rigid translations
+//! removed by holding the translation of node 0 (P does not depend on it). With the viscous
+//! background ([`crate::effects::drag`], MODEL.md §4) it is overdamped:
+//! C·(w − w_n)/Δt + r_int = 0, backward Euler, no node held.
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use crate::assembly::{self, BlockPattern, LocalContribution, DOFS_PER_NODE};
 use crate::beam::{BeamElement, BeamError, BeamSection, ElementOutput, Interpolation};
+use crate::effects::Effect;
 use crate::newton::{NonlinearProblem, ProblemError};
 use crate::rotation;
 use crate::structure::{beam_contribution, element_order, BeamState};
@@ -62,18 +60,6 @@ impl Default for Discretisation {
     fn default() -> Self {
         Self { interpolation: Interpolation::Quadratic, elements_per_fiber: 1 }
     }
-}
-
-/// Time treatment of the RVE (MODEL.md §4).
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub enum Dynamics {
-    /// Static equilibrium at every F; node 0's translation is held.
-    QuasiStatic,
-    /// Overdamped motion in a fluid of this viscosity (Pa·s = pN·s/µm²), backward Euler.
-    Overdamped {
-        /// Fluid viscosity η, Pa·s (water at 37 °C: 6.9e-4).
-        viscosity: f64,
-    },
 }
 
 /// Errors while building an RVE or imposing a deformation.
@@ -175,17 +161,17 @@ pub struct RveState {
 /// Start of the current step (the problem's memory between `begin_step` and the iterations).
 #[derive(Clone, Debug, Default)]
 pub(crate) struct StepStart {
-    pub(crate) positions: Vec<Vector3<f64>>,
-    pub(crate) triads: Vec<UnitQuaternion<f64>>,
+    /// F at the end of the step.
     pub(crate) f: Matrix3<f64>,
+    /// Step duration (s).
     pub(crate) dt: f64,
-    pub(crate) translational_drag: Vec<Matrix3<f64>>,
-    pub(crate) rotational_drag: Vec<Matrix3<f64>>,
+    /// An effect's failure at the start of the step, reported by the first evaluation.
+    pub(crate) effect_error: Option<ProblemError>,
 }
 
 /// The periodic RVE as a nonlinear problem: path parameter λ ∈ [0, 1] runs the deformation
-/// gradient from `f_start` to `f_end` (set with [`Rve::set_path`]) and, in overdamped mode,
-/// the time over `duration`.
+/// gradient from `f_start` to `f_end` (set with [`Rve::set_path`]) and the time over
+/// `duration`.
 pub struct Rve {
     /// Box edge lengths (µm).
     pub box_lengths: Vector3<f64>,
@@ -193,8 +179,8 @@ pub struct Rve {
     pub section: BeamSection,
     /// Discretisation used.
     pub discretisation: Discretisation,
-    /// Time treatment.
-    pub dynamics: Dynamics,
+    /// The effects this RVE simulates (only those a scene enabled), in assembly order.
+    pub effects: Vec<Box<dyn Effect>>,
     /// Reference positions X of all nodes (interior nodes may lie outside the box).
     pub reference_positions: Vec<Vector3<f64>>,
     /// Number of network nodes (they come first).
@@ -214,7 +200,7 @@ impl Rve {
         geometry: &RveGeometry,
         section: BeamSection,
         discretisation: Discretisation,
-        dynamics: Dynamics,
+        effects: Vec<Box<dyn Effect>>,
     ) -> Result<Self, RveError> {
         let l = geometry.box_lengths;
         if !(l.iter().all(|v| v.is_finite() && *v > 0.0)) {
@@ -222,11 +208,6 @@ impl Rve {
         }
         if discretisation.elements_per_fiber == 0 {
             return Err(RveError::Invalid("elements per fiber must be at least 1".into()));
-        }
-        if let Dynamics::Overdamped { viscosity } = dynamics {
-            if !(viscosity.is_finite() && viscosity > 0.0) {
-                return Err(RveError::Invalid(format!("viscosity must be finite and positive, got {viscosity}")));
-            }
         }
         let nn = geometry.nodes.len();
         let mut reference_positions = geometry.nodes.clone();
@@ -276,7 +257,7 @@ impl Rve {
             box_lengths: l,
             section,
             discretisation,
-            dynamics,
+            effects,
             reference_positions,
             num_network_nodes: nn,
             elements,
@@ -315,13 +296,32 @@ impl Rve {
         &self.pattern
     }
 
+    /// Whether the RVE is quasi-static (no dissipative effect): then steps take no time and
+    /// node 0's translation is held.
+    pub fn is_quasi_static(&self) -> bool {
+        !self.effects.iter().any(|e| e.is_dissipative())
+    }
+
+    /// The effect called `name`, if this RVE simulates it.
+    pub fn effect(&self, name: &str) -> Option<&dyn Effect> {
+        self.effects.iter().find(|e| e.name() == name).map(|e| e.as_ref())
+    }
+
+    /// F at the end of the current step (what the effects' `begin_step` sees as the target).
+    pub fn step_f_end(&self) -> Matrix3<f64> {
+        self.step.f
+    }
+
     /// Sets the path of the next solve: F from `f_start` to `f_end` linearly in λ, over
-    /// `duration` seconds (ignored in quasi-static mode).
+    /// `duration` seconds (may be 0 when quasi-static).
     pub fn set_path(&mut self, f_start: Matrix3<f64>, f_end: Matrix3<f64>, duration: f64) -> Result<(), RveError> {
         check_deformation_gradient(&f_end)?;
         check_deformation_gradient(&f_start)?;
-        if matches!(self.dynamics, Dynamics::Overdamped { .. }) && !(duration.is_finite() && duration > 0.0) {
+        if !self.is_quasi_static() && !(duration.is_finite() && duration > 0.0) {
             return Err(RveError::Invalid(format!("overdamped step needs a positive duration, got {duration}")));
+        }
+        if !(duration.is_finite() && duration >= 0.0) {
+            return Err(RveError::Invalid(format!("step duration must be finite and ≥ 0, got {duration}")));
         }
         self.f_start = f_start;
         self.f_end = f_end;
@@ -428,69 +428,9 @@ impl Rve {
         Ok(p / self.volume())
     }
 
-    /// Whether node-0 translations are held (quasi-static mode).
-    fn holds_translation(&self) -> bool {
-        matches!(self.dynamics, Dynamics::QuasiStatic)
-    }
-
-    /// Lumped drag tensors at `state` (fiber axes of that state): translational (pN·s/µm) and
-    /// rotational (pN·µm·s) per node.
-    fn drag_tensors(&self, state: &RveState, viscosity: f64) -> (Vec<Matrix3<f64>>, Vec<Matrix3<f64>>) {
-        use std::f64::consts::PI;
-        let n = self.num_nodes();
-        let mut ct = vec![Matrix3::zeros(); n];
-        let mut cr = vec![Matrix3::zeros(); n];
-        let radius = 0.5 * self.section_diameter();
-        let (z_par, z_perp, z_rot) = (2.0 * PI * viscosity, 4.0 * PI * viscosity, 4.0 * PI * viscosity * radius * radius);
-        let weights: &[f64] = match self.discretisation.interpolation {
-            Interpolation::Linear => &[0.5, 0.5],
-            Interpolation::Quadratic => &QUADRATIC_LUMPING,
-        };
-        for el in &self.elements {
-            let mut x = [Vector3::zeros(); 3];
-            let mut r = [UnitQuaternion::identity(); 3];
-            self.gather(el, state, &mut x, &mut r);
-            let m = el.nodes.len();
-            let axis = element_axis(&x[..m], self.discretisation.interpolation);
-            let t = axis.try_normalize(1e-300).unwrap_or_else(Vector3::x);
-            let ttt = t * t.transpose();
-            let trans = Matrix3::identity() * z_perp + ttt * (z_par - z_perp);
-            let rot = ttt * z_rot;
-            let len = axis.norm();
-            for (k, &node) in el.nodes.iter().enumerate() {
-                let w = weights[k] * len;
-                ct[node] += trans * w;
-                cr[node] += rot * w;
-            }
-        }
-        (ct, cr)
-    }
-
     /// Fiber diameter implied by the section (from EA and EI: I/A = D²/16).
-    fn section_diameter(&self) -> f64 {
+    pub fn section_diameter(&self) -> f64 {
         4.0 * (self.section.ei2 / self.section.ea).sqrt()
-    }
-}
-
-/// Lumping weights of a quadratic element in the element's node order (Simpson's rule).
-const QUADRATIC_LUMPING: [f64; 3] = quadratic_lumping();
-
-const fn quadratic_lumping() -> [f64; 3] {
-    // Element order puts the middle node where `element_order` says; Simpson weights are
-    // 1/6 at the ends and 4/6 in the middle.
-    let mut w = [1.0 / 6.0; 3];
-    w[crate::structure::QUADRATIC_MIDDLE] = 4.0 / 6.0;
-    w
-}
-
-/// Chord vector of an element from its first to its last node along the fiber.
-fn element_axis(x: &[Vector3<f64>], interpolation: Interpolation) -> Vector3<f64> {
-    match interpolation {
-        Interpolation::Linear => x[1] - x[0],
-        Interpolation::Quadratic => {
-            let ends: Vec<usize> = (0..3).filter(|&k| k != crate::structure::QUADRATIC_MIDDLE).collect();
-            x[ends[1]] - x[ends[0]]
-        }
     }
 }
 
@@ -505,12 +445,18 @@ impl NonlinearProblem for Rve {
         let f0 = self.f_at(lambda0);
         let f1 = self.f_at(lambda1);
         self.step.dt = (lambda1 - lambda0) * self.duration;
-        // Drag tensors from the converged state of the last step (before the predictor), so
-        // that they do not depend on the new F: the step's algorithmic tangent stays exact.
-        if let Dynamics::Overdamped { viscosity } = self.dynamics {
-            let (ct, cr) = self.drag_tensors(state, viscosity);
-            self.step.translational_drag = ct;
-            self.step.rotational_drag = cr;
+        self.step.f = f1;
+        self.step.effect_error = None;
+        // Effects see the converged state of the last step (before the predictor), so what
+        // they freeze does not depend on the new F and the step's tangent stays exact.
+        let mut effects = std::mem::take(&mut self.effects);
+        for e in effects.iter_mut() {
+            if let Err(err) = e.begin_step(self, state, self.step.dt) {
+                self.step.effect_error.get_or_insert(ProblemError(format!("{}: {}", e.name(), err.0)));
+            }
+        }
+        self.effects = effects;
+        if !self.is_quasi_static() {
             state.time += self.step.dt;
         }
         // Affine predictor: keep the fluctuation w = x − F·X.
@@ -518,10 +464,20 @@ impl NonlinearProblem for Rve {
         for (x, xr) in state.nodes.positions.iter_mut().zip(&self.reference_positions) {
             *x += df * xr;
         }
-        self.step.positions.clone_from(&state.nodes.positions);
-        self.step.triads.clone_from(&state.nodes.triads);
-        self.step.f = f1;
         state.f = f1;
+    }
+
+    fn end_step(&mut self, state: &mut RveState) -> Result<(), ProblemError> {
+        let mut effects = std::mem::take(&mut self.effects);
+        let mut result = Ok(());
+        for e in effects.iter_mut() {
+            if let Err(err) = e.after_step(self, state) {
+                result = Err(ProblemError(format!("{}: {}", e.name(), err.0)));
+                break;
+            }
+        }
+        self.effects = effects;
+        result
     }
 
     fn evaluate(
@@ -531,35 +487,14 @@ impl NonlinearProblem for Rve {
         residual: &mut [f64],
         mut tangent: Option<&mut [f64]>,
     ) -> Result<f64, ProblemError> {
-        let energy = self.assemble_internal(state, residual, tangent.as_deref_mut())?;
-        if matches!(self.dynamics, Dynamics::Overdamped { .. }) && self.step.dt > 0.0 {
-            let inv_dt = 1.0 / self.step.dt;
-            for node in 0..self.num_nodes() {
-                // Positions at step start already include the affine predictor, so
-                // x − x_start is the non-affine displacement of the step.
-                let dx = state.nodes.positions[node] - self.step.positions[node];
-                let ft = self.step.translational_drag[node] * dx * inv_dt;
-                let dtheta = rotation::log_map(&(state.nodes.triads[node] * self.step.triads[node].inverse()));
-                let fr = self.step.rotational_drag[node] * dtheta * inv_dt;
-                for d in 0..3 {
-                    residual[node * 6 + d] += ft[d];
-                    residual[node * 6 + 3 + d] += fr[d];
-                }
-                if let Some(t) = tangent.as_deref_mut() {
-                    let kt = self.step.translational_drag[node] * inv_dt;
-                    let kr = self.step.rotational_drag[node] * rotation::dexp_left_inv(&dtheta) * inv_dt;
-                    let mut block = [0.0; 36];
-                    for b in 0..3 {
-                        for a in 0..3 {
-                            block[b * 6 + a] = kt[(a, b)];
-                            block[(b + 3) * 6 + a + 3] = kr[(a, b)];
-                        }
-                    }
-                    self.pattern.add_block(t, node, node, &block);
-                }
-            }
+        if let Some(e) = &self.step.effect_error {
+            return Err(e.clone());
         }
-        if self.holds_translation() {
+        let energy = self.assemble_internal(state, residual, tangent.as_deref_mut())?;
+        for e in &self.effects {
+            e.assemble(self, state, residual, tangent.as_deref_mut())?;
+        }
+        if self.is_quasi_static() {
             for d in 0..3 {
                 residual[d] = 0.0;
                 if let Some(t) = tangent.as_deref_mut() {

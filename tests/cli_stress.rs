@@ -9,7 +9,8 @@ use homeostat::beam::BeamSection;
 use homeostat::control::RveSolver;
 use homeostat::network::{Fiber, Network};
 use homeostat::newton::NewtonConfig;
-use homeostat::rve::{self, Discretisation, Dynamics, Rve, RveGeometry};
+use homeostat::effects::Effects;
+use homeostat::rve::{self, Discretisation, Rve, RveGeometry};
 
 fn network_file(dir: &std::path::Path) -> (std::path::PathBuf, RveGeometry) {
     let g = rve::random_geometry(24, Vector3::new(12.0, 12.0, 12.0), 3, 21);
@@ -45,7 +46,7 @@ fn stress_command_prints_the_library_result() {
     assert_eq!(v["converged"], serde_json::json!(true));
     assert!(v["newton_iterations"].as_u64().unwrap() > 0);
     let f = Matrix3::new(1.02, 0.0, 0.01, 0.0, 0.99, 0.0, 0.0, 0.0, 1.01);
-    let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Dynamics::QuasiStatic).unwrap();
+    let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Effects::new()).unwrap();
     let mut s = RveSolver::new(rve, NewtonConfig::network());
     s.deform_to(&f, 2).unwrap();
     let pl = s.stress().unwrap();

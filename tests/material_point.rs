@@ -10,11 +10,12 @@ use homeostat::fmi::model::{rve_material_point, MaterialPoint};
 use homeostat::material_point::{RveMaterialPoint, WATER_VISCOSITY};
 use homeostat::network::{Fiber, Network};
 use homeostat::newton::NewtonConfig;
-use homeostat::rve::{self, Discretisation, Dynamics, Rve};
+use homeostat::effects::drag;
+use homeostat::rve::{self, Discretisation, Rve};
 
 fn point() -> RveMaterialPoint {
     let g = rve::random_geometry(20, Vector3::new(10.0, 10.0, 10.0), 3, 5);
-    let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Dynamics::Overdamped { viscosity: WATER_VISCOSITY }).unwrap();
+    let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), drag::background(WATER_VISCOSITY).unwrap()).unwrap();
     RveMaterialPoint::new(RveSolver::new(rve, NewtonConfig::default()), 0.05).unwrap()
 }
 

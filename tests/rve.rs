@@ -8,15 +8,16 @@ use homeostat::beam::{BeamSection, Interpolation};
 use homeostat::control::{MixedControlConfig, RveSolver};
 use homeostat::homogenize::cauchy_stress;
 use homeostat::newton::NewtonConfig;
-use homeostat::rve::{self, Discretisation, Dynamics, Rve, RveGeometry};
+use homeostat::effects::{drag, Effects};
+use homeostat::rve::{self, Discretisation, Rve, RveGeometry};
 
-fn solver(geometry: &RveGeometry, disc: Discretisation, dynamics: Dynamics) -> RveSolver {
-    let rve = Rve::new(geometry, BeamSection::collagen(), disc, dynamics).unwrap();
+fn solver(geometry: &RveGeometry, disc: Discretisation, effects: Effects) -> RveSolver {
+    let rve = Rve::new(geometry, BeamSection::collagen(), disc, effects).unwrap();
     RveSolver::new(rve, NewtonConfig::default())
 }
 
 fn quasi_static(geometry: &RveGeometry) -> RveSolver {
-    solver(geometry, Discretisation::default(), Dynamics::QuasiStatic)
+    solver(geometry, Discretisation::default(), Effects::new())
 }
 
 fn small_network() -> RveGeometry {
@@ -195,7 +196,7 @@ fn overdamped_relaxation_has_the_drag_time_constant() {
     };
     let eta = 6.9e-4;
     let disc = Discretisation { interpolation: Interpolation::Linear, elements_per_fiber: 1 };
-    let mut s = solver(&g, disc, Dynamics::Overdamped { viscosity: eta });
+    let mut s = solver(&g, disc, drag::background(eta).unwrap());
     let ea = BeamSection::collagen().ea;
     let k = ea / l1 + ea / l2;
     let c = 2.0 * std::f64::consts::PI * eta * (l1 + l2) / 2.0;
@@ -260,7 +261,7 @@ fn polar_decomposition_and_path_keep_det_positive_through_large_rotations() {
     assert!((uu - u).amax() < 1e-12);
     // The straight line from I to F passes through singular F; the RVE's path does not.
     assert!((Matrix3::identity() * 0.5 + f * 0.5).determinant() < 0.05);
-    let mut rv = Rve::new(&small_network(), BeamSection::collagen(), Discretisation::default(), Dynamics::QuasiStatic).unwrap();
+    let mut rv = Rve::new(&small_network(), BeamSection::collagen(), Discretisation::default(), Effects::new()).unwrap();
     rv.set_path(Matrix3::identity(), f, 0.0).unwrap();
     for k in 0..=100 {
         let fl = rv.f_at(k as f64 / 100.0);
@@ -276,7 +277,7 @@ fn network_solver_settings_give_the_same_stress_and_tangent() {
     let f = f_random();
     let mut lu = quasi_static(&g);
     lu.deform_to(&f, 2).unwrap();
-    let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Dynamics::QuasiStatic).unwrap();
+    let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), Effects::new()).unwrap();
     let mut gm = RveSolver::new(rve, NewtonConfig::network());
     gm.deform_to(&f, 2).unwrap();
     let (p1, p2) = (lu.stress().unwrap(), gm.stress().unwrap());

@@ -6,10 +6,11 @@ use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 use homeostat::beam::BeamSection;
 use homeostat::control::RveSolver;
 use homeostat::newton::NewtonConfig;
-use homeostat::rve::{self, Discretisation, Dynamics, Rve, RveGeometry};
+use homeostat::effects::{drag, Effects};
+use homeostat::rve::{self, Discretisation, Rve, RveGeometry};
 
-fn solver(geometry: &RveGeometry, dynamics: Dynamics) -> RveSolver {
-    let rve = Rve::new(geometry, BeamSection::collagen(), Discretisation::default(), dynamics).unwrap();
+fn solver(geometry: &RveGeometry, effects: Effects) -> RveSolver {
+    let rve = Rve::new(geometry, BeamSection::collagen(), Discretisation::default(), effects).unwrap();
     RveSolver::new(rve, NewtonConfig { log_iterations: false, ..NewtonConfig::default() })
 }
 
@@ -28,7 +29,7 @@ fn state_finite(s: &RveSolver) -> bool {
 
 #[test]
 fn simple_shear_50_percent() {
-    let mut s = solver(&network(), Dynamics::QuasiStatic);
+    let mut s = solver(&network(), Effects::new());
     let f = Matrix3::new(1.0, 0.0, 0.5, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0);
     s.deform_to(&f, 10).unwrap();
     let p = s.stress().unwrap();
@@ -40,7 +41,7 @@ fn simple_shear_50_percent() {
 
 #[test]
 fn uniaxial_compression_30_percent_past_buckling() {
-    let mut s = solver(&network(), Dynamics::QuasiStatic);
+    let mut s = solver(&network(), Effects::new());
     let mut p_prev = 0.0;
     for k in 1..=6 {
         let mut f = Matrix3::identity();
@@ -56,7 +57,7 @@ fn uniaxial_compression_30_percent_past_buckling() {
 
 #[test]
 fn uniaxial_stretch_100_percent() {
-    let mut s = solver(&network(), Dynamics::QuasiStatic);
+    let mut s = solver(&network(), Effects::new());
     let mut f = Matrix3::identity();
     f[(2, 2)] = 2.0;
     s.deform_to(&f, 10).unwrap();
@@ -69,13 +70,13 @@ fn uniaxial_stretch_100_percent() {
 fn rotation_of_170_degrees_composed_with_stretch() {
     let g = network();
     let u = Matrix3::new(1.1, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.95);
-    let mut s0 = solver(&g, Dynamics::QuasiStatic);
+    let mut s0 = solver(&g, Effects::new());
     s0.deform_to(&u, 2).unwrap();
     let pu = s0.stress().unwrap();
     let axis = Unit::new_normalize(Vector3::new(0.3, -1.0, 0.4));
     let q = Rotation3::from_axis_angle(&axis, 170f64.to_radians()).into_inner();
     // Straight to Q·U in one request: the step cutting must find its way.
-    let mut s = solver(&g, Dynamics::QuasiStatic);
+    let mut s = solver(&g, Effects::new());
     s.deform_to(&(q * u), 1).unwrap();
     let p = s.stress().unwrap();
     assert!(finite(&p) && state_finite(&s));
@@ -94,7 +95,7 @@ fn floppy_chain_and_dangling_fiber_in_dynamic_mode() {
     let dangling = g.nodes.len();
     g.nodes.push(g.nodes[2] + Vector3::new(1.5, 0.5, 0.25));
     g.fibers.push((2, dangling, [0, 0, 0]));
-    let mut s = solver(&g, Dynamics::Overdamped { viscosity: 6.9e-4 });
+    let mut s = solver(&g, drag::background(6.9e-4).unwrap());
     let mut f = Matrix3::identity();
     f[(0, 0)] = 1.1;
     f[(0, 1)] = 0.1;
@@ -120,7 +121,7 @@ fn fibers_crossing_two_and_three_periodic_faces() {
             (1, 2, [-1, 0, 1]),
         ],
     };
-    let mut s = solver(&g, Dynamics::QuasiStatic);
+    let mut s = solver(&g, Effects::new());
     let f = Matrix3::new(1.05, 0.1, 0.0, 0.0, 0.98, 0.05, 0.02, 0.0, 1.03);
     s.deform_to(&f, 4).unwrap();
     let p = s.stress().unwrap();
@@ -145,7 +146,7 @@ fn fibers_of_10_nm_next_to_fibers_of_50_um() {
             (2, 1, [1, 0, 0]),
         ],
     };
-    let mut s = solver(&g, Dynamics::QuasiStatic);
+    let mut s = solver(&g, Effects::new());
     let f = Matrix3::new(1.2, 0.1, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.9);
     s.deform_to(&f, 4).unwrap();
     let p = s.stress().unwrap();

@@ -9,7 +9,8 @@ use homeostat::beam::{BeamSection, Interpolation};
 use homeostat::control::RveSolver;
 use homeostat::network::Network;
 use homeostat::newton::NewtonConfig;
-use homeostat::rve::{Discretisation, Dynamics, Rve, RveGeometry};
+use homeostat::effects::Effects;
+use homeostat::rve::{Discretisation, Rve, RveGeometry};
 
 /// Arguments of `homeostat stress`.
 #[derive(clap::Args)]
@@ -64,7 +65,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let network = Network::read_json(&args.network)?;
     let geometry = RveGeometry::from_network(&network);
     let disc = Discretisation { interpolation, elements_per_fiber: args.elements_per_fiber };
-    let rve = Rve::new(&geometry, BeamSection::collagen(), disc, Dynamics::QuasiStatic)?;
+    let rve = Rve::new(&geometry, BeamSection::collagen(), disc, Effects::new())?;
     let mut solver = RveSolver::new(rve, NewtonConfig { log_iterations: false, ..NewtonConfig::network() });
     let report = solver.deform_to(&f, args.steps)?;
     let p = solver.stress()?;

@@ -1,0 +1,1 @@
+//! Outputs of a run: CSV time series, PNG plots, VTK snapshots.
