@@ -284,6 +284,7 @@ impl RveSolver {
                 }
             }
             let p_goal = p_initial + (p_target - p_initial) * lambda;
+            let (dirs, eqs) = mixed_unknowns(mask, &p_goal);
             let mut converged = false;
             let mut last_residual = f64::INFINITY;
             for it in 0..config.max_iterations {
@@ -302,8 +303,8 @@ impl RveSolver {
                 self.state = state;
                 let p = self.stress()?;
                 let scale = p.amax();
-                let res: Vec<f64> = controlled.iter().map(|&k| p[(k / 3, k % 3)] - p_goal[(k / 3, k % 3)]).collect();
-                last_residual = res.iter().map(|v| v * v).sum::<f64>().sqrt();
+                let comp = |k: usize| p[(k / 3, k % 3)] - p_goal[(k / 3, k % 3)];
+                last_residual = eqs.iter().map(|e| e.iter().map(|&k| comp(k)).sum::<f64>().powi(2)).sum::<f64>().sqrt();
                 if controlled.is_empty() || last_residual <= config.stress_abs.max(config.stress_rel * scale) {
                     converged = true;
                     report.mixed_iterations += it;
@@ -316,15 +317,17 @@ impl RveSolver {
                         return Err(e);
                     }
                 };
-                let m = controlled.len();
-                let auu = DMatrix::from_fn(m, m, |i, j| a[(controlled[i], controlled[j])]);
-                let rhs = DVector::from_iterator(m, res.iter().map(|v| -v));
+                let m = dirs.len();
+                let auu = DMatrix::from_fn(m, m, |i, j| eqs[i].iter().map(|&r| dirs[j].iter().map(|&c| a[(r, c)]).sum::<f64>()).sum::<f64>());
+                let rhs = DVector::from_iterator(m, eqs.iter().map(|e| -e.iter().map(|&k| comp(k)).sum::<f64>()));
                 let Some(df) = auu.lu().solve(&rhs) else {
                     self.state = initial;
                     return Err(ControlError::MixedControl { iterations: it + 1, residual: last_residual });
                 };
-                for (i, &k) in controlled.iter().enumerate() {
-                    f[(k / 3, k % 3)] += df[i];
+                for (d, dir) in dirs.iter().enumerate() {
+                    for &k in dir {
+                        f[(k / 3, k % 3)] += df[d];
+                    }
                 }
                 if check_deformation_gradient(&f).is_err() {
                     self.state = initial;
@@ -338,4 +341,37 @@ impl RveSolver {
         }
         Ok(report)
     }
+}
+
+/// Unknown directions of F and the equations of mixed control for a stress `mask` with
+/// targets `p_goal`: each direction is a set of F components moved together, each equation a
+/// sum of P components. Normally one of each per controlled component. When rows i and j of P
+/// are entirely controlled with zero targets (e.g. the lateral rows of uniaxial stress), a
+/// rotation about the third axis keeps them zero (P(QF) = Q·P(F)): that spin is a null
+/// direction of the quasi-static problem (and nearly one with drag, where Newton then drifts
+/// into large rotations). It is removed by moving F_ij and F_ji together and controlling
+/// P_ij + P_ji; balance of angular momentum (σ symmetric) makes P_ij and P_ji vanish
+/// separately at equilibrium.
+fn mixed_unknowns(mask: &StressMask, p_goal: &Matrix3<f64>) -> (Vec<Vec<usize>>, Vec<Vec<usize>>) {
+    let row_free = |i: usize| (0..3).all(|j| mask[i][j] && p_goal[(i, j)] == 0.0);
+    let mut paired = [false; 9];
+    let (mut dirs, mut eqs) = (Vec::new(), Vec::new());
+    for i in 0..3 {
+        for j in i + 1..3 {
+            if row_free(i) && row_free(j) {
+                let (ij, ji) = (3 * i + j, 3 * j + i);
+                paired[ij] = true;
+                paired[ji] = true;
+                dirs.push(vec![ij, ji]);
+                eqs.push(vec![ij, ji]);
+            }
+        }
+    }
+    for k in 0..9 {
+        if mask[k / 3][k % 3] && !paired[k] {
+            dirs.push(vec![k]);
+            eqs.push(vec![k]);
+        }
+    }
+    (dirs, eqs)
 }

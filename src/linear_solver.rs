@@ -997,7 +997,8 @@ impl LinearSolver {
                                 let k = match e {
                                     faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => index,
                                 };
-                                let dof = perm_fwd[k];
+                                // faer may report the pivot one past the end; never index out of bounds.
+                                let dof = perm_fwd.get(k).or(perm_fwd.last()).copied().unwrap_or(0);
                                 // Tell an indefinite matrix from a singular one, and count the
                                 // negative eigenvalues, with an LDLᵀ into the same storage.
                                 let stack = MemStack::new(&mut an.factor_mem);

@@ -4,19 +4,18 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use homeostat::beam::BeamSection;
-use homeostat::control::RveSolver;
 use homeostat::fmi::model::{rve_material_point, MaterialPoint};
 use homeostat::material_point::{RveMaterialPoint, WATER_VISCOSITY};
 use homeostat::network::{Fiber, Network};
-use homeostat::newton::NewtonConfig;
-use homeostat::effects::drag;
-use homeostat::rve::{self, Discretisation, Rve};
+use homeostat::rve;
+use homeostat::scene::Scene;
+use homeostat::simulation::Simulation;
 
 fn point() -> RveMaterialPoint {
     let g = rve::random_geometry(20, Vector3::new(10.0, 10.0, 10.0), 3, 5);
-    let rve = Rve::new(&g, BeamSection::collagen(), Discretisation::default(), drag::background(WATER_VISCOSITY).unwrap()).unwrap();
-    RveMaterialPoint::new(RveSolver::new(rve, NewtonConfig::default()), 0.05).unwrap()
+    let scene = format!("[effects.drag]\nviscosity = {WATER_VISCOSITY}\n[solver]\ntime_step = 0.05\nlinear_solver = \"lu\"\n");
+    let scene = Scene::from_toml_str(&scene, "test.toml").unwrap();
+    RveMaterialPoint::new(Simulation::new(scene, &g).unwrap()).unwrap()
 }
 
 fn f1() -> Matrix3<f64> {

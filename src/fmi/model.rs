@@ -109,6 +109,14 @@ pub struct CounterSpec {
 /// the output reads 0.
 pub const EFFECT_COUNTERS: &[CounterSpec] = &[
     CounterSpec {
+        name: "drag.steps",
+        description: "Time steps begun by the viscous background since instantiation",
+    },
+    CounterSpec {
+        name: "drag.evaluations",
+        description: "Residual evaluations of the viscous background since instantiation",
+    },
+    CounterSpec {
         name: "crosslinkers.bound",
         description: "Fiber-fiber crosslinkers currently bound",
     },

@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 mod generate;
 mod pack;
+mod run;
 mod stress;
 
 /// Homeostat: periodic RVE of collagen fibers and cells.
@@ -18,6 +19,8 @@ struct Cli {
 enum Command {
     /// Generate a periodic collagen network (paper §2.1, Appendix A1).
     Generate(generate::Args),
+    /// Run a scene (TOML): progress bar, CSV time series, plots, VTK snapshots, checkpoints.
+    Run(run::Args),
     /// Quasi-static homogenised stress (and tangent) of a network at a deformation gradient.
     Stress(stress::Args),
     /// Build the FMI 2.0 co-simulation FMU fmu/Homeostat.fmu.
@@ -28,6 +31,7 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Generate(args) => generate::run(args),
+        Command::Run(args) => run::run(args),
         Command::Stress(args) => stress::run(args),
         Command::Pack(args) => pack::run(args),
     };

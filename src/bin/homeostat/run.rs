@@ -1,0 +1,215 @@
+//! `homeostat run SCENE.toml -o DIR`: runs a scene with a progress bar and writes, into DIR,
+//! `scene.toml` (a copy), `network.json`, `series.csv`, `stress_time.png`,
+//! `stress_strain.png`, `vtk/rve_NNNNNN.vtu` + `rve.pvd`, and `checkpoint.json`. Ctrl-C stops
+//! after the current internal step with a final checkpoint; `--resume` continues from it.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use homeostat::network::Network;
+use homeostat::output::csv::CsvWriter;
+use homeostat::output::vtk::{write_rve_snapshot, PvdWriter};
+use homeostat::output::{plot, SeriesRow};
+use homeostat::rve::RveGeometry;
+use homeostat::scene::{Protocol, Scene};
+use homeostat::simulation::{scene_dir, scene_network, Checkpoint, Simulation};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Arguments of `homeostat run`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Scene file (TOML, docs/SCENES.md).
+    #[arg(value_name = "SCENE.toml")]
+    scene: PathBuf,
+    /// Output directory (created if missing).
+    #[arg(short = 'o', long = "output", value_name = "DIR")]
+    output: PathBuf,
+    /// Continue from DIR/checkpoint.json (same scene), appending to the outputs.
+    #[arg(long)]
+    resume: bool,
+    /// Stop after this simulated time (s) instead of the scene's stop time (a checkpoint is
+    /// written, so `--resume` can continue).
+    #[arg(long, value_name = "S")]
+    until: Option<f64>,
+    /// No progress bar (log lines instead).
+    #[arg(long)]
+    quiet: bool,
+}
+
+const CHECKPOINT: &str = "checkpoint.json";
+const SERIES: &str = "series.csv";
+
+fn row(sim: &Simulation, newton: u64, cuts: u64, start: Instant) -> anyhow::Result<SeriesRow> {
+    Ok(SeriesRow {
+        step: sim.step,
+        time: sim.time(),
+        f: sim.solver.state.f,
+        p: sim.stress()?,
+        sigma: sim.cauchy()?,
+        energy_density: sim.energy_density()?,
+        newton_iterations: newton,
+        step_cuts: cuts,
+        wall_seconds: start.elapsed().as_secs_f64(),
+        effect_counters: sim.effect_counters(),
+    })
+}
+
+fn snapshot(sim: &Simulation, dir: &Path, pvd: &mut PvdWriter) -> anyhow::Result<()> {
+    let name = format!("vtk/rve_{:06}.vtu", sim.step);
+    write_rve_snapshot(dir.join(&name), &sim.solver.rve, &sim.solver.state)?;
+    pvd.add(sim.time(), &name)?;
+    Ok(())
+}
+
+/// The strain component a protocol drives (0-based), for the stress–strain plot.
+fn driven_component(p: &Protocol) -> Option<(usize, usize)> {
+    match p {
+        Protocol::UniaxialStress { axis, .. } | Protocol::UniaxialStrain { axis, .. } => Some((axis - 1, axis - 1)),
+        Protocol::SimpleShear { component, .. } => Some((component[0] - 1, component[1] - 1)),
+        Protocol::Table { times, f, .. } => {
+            // The component that changes most over the table.
+            let last = f.get(times.len().saturating_sub(1))?;
+            let k = (0..9).max_by(|&a, &b| (last[a] - f[0][a]).abs().total_cmp(&(last[b] - f[0][b]).abs()))?;
+            ((last[k] - f[0][k]).abs() > 0.0).then_some((k / 3, k % 3))
+        }
+        Protocol::Hold { .. } => None,
+    }
+}
+
+/// Runs the subcommand.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let scene = Scene::from_file(&args.scene)?;
+    let dir = &args.output;
+    std::fs::create_dir_all(dir.join("vtk")).with_context(|| format!("creating {}", dir.display()))?;
+    let start = Instant::now();
+
+    // The network: the run directory's copy when resuming, else from the scene.
+    let net_path = dir.join("network.json");
+    let network = if args.resume && net_path.is_file() {
+        Network::read_json(&net_path)?
+    } else {
+        let bar = (!args.quiet).then(|| {
+            let b = ProgressBar::new(1);
+            b.set_style(ProgressStyle::with_template("network  [{bar:40}] {pos}/{len} moves {msg}").expect("template"));
+            b
+        });
+        let progress = |p: homeostat::network::Progress| {
+            if let Some(b) = &bar {
+                b.set_length(p.total.max(1));
+                b.set_position(p.done);
+                b.set_message(format!("{:?}, energy {:.3e}", p.phase, p.energy));
+            }
+        };
+        let net = scene_network(&scene, &scene_dir(&args.scene), Some(&progress))?;
+        if let Some(b) = &bar {
+            b.finish_and_clear();
+        }
+        net.write_json(&net_path)?;
+        net
+    };
+    let mut sim = Simulation::new(scene.clone(), &RveGeometry::from_network(&network))?;
+    let names: Vec<String> = sim.effect_counters().into_iter().map(|(k, _)| k).collect();
+
+    let (mut csv, mut pvd) = if args.resume {
+        let c = Checkpoint::read(&dir.join(CHECKPOINT))?;
+        if c.scene != scene {
+            bail!("{} differs from the scene of the checkpoint in {}", args.scene.display(), dir.display());
+        }
+        sim.restore(&c)?;
+        (CsvWriter::resume(dir.join(SERIES), &names, sim.step)?, PvdWriter::resume(dir.join("rve.pvd"), sim.time())?)
+    } else {
+        std::fs::write(dir.join("scene.toml"), std::fs::read(&args.scene)?)?;
+        let mut csv = CsvWriter::create(dir.join(SERIES), &names)?;
+        let mut pvd = PvdWriter::create(dir.join("rve.pvd"))?;
+        csv.write_row(&row(&sim, 0, 0, start)?)?;
+        snapshot(&sim, dir, &mut pvd)?;
+        (csv, pvd)
+    };
+
+    let interrupted = Arc::new(AtomicBool::new(false));
+    {
+        let flag = interrupted.clone();
+        // First Ctrl-C: finish the current internal step, checkpoint, exit. Second: exit now.
+        ctrlc::set_handler(move || {
+            if flag.swap(true, Ordering::SeqCst) {
+                eprintln!("second Ctrl-C: exiting without a checkpoint of the current step");
+                std::process::exit(130);
+            }
+            eprintln!("Ctrl-C: stopping after the current step (again to exit at once)");
+        })
+        .context("installing the Ctrl-C handler")?;
+    }
+    let stop = args.until.map_or(sim.stop_time(), |u| u.min(sim.stop_time()));
+    let out = scene.output.clone();
+    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(1000) };
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] t = {msg} (ETA {eta})").expect("template"),
+    );
+    let (mut newton, mut cuts) = (0u64, 0u64);
+    let mut failure = None;
+    while sim.time() < stop * (1.0 - 1e-12) {
+        if interrupted.load(Ordering::SeqCst) {
+            break;
+        }
+        match sim.step() {
+            Ok(r) => {
+                newton += r.newton_iterations;
+                cuts += r.step_cuts;
+            }
+            Err(e) => {
+                failure = Some(e);
+                break;
+            }
+        }
+        let last = sim.time() >= stop * (1.0 - 1e-12);
+        if last || sim.step % out.csv_every == 0 {
+            csv.write_row(&row(&sim, newton, cuts, start)?)?;
+            csv.flush()?;
+            newton = 0;
+            cuts = 0;
+        }
+        if out.vtk_every > 0 && sim.step % out.vtk_every == 0 && !last {
+            snapshot(&sim, dir, &mut pvd)?;
+        }
+        if out.checkpoint_every > 0 && sim.step % out.checkpoint_every == 0 {
+            sim.checkpoint().write(&dir.join(CHECKPOINT))?;
+        }
+        bar.set_position((1000.0 * sim.time() / sim.stop_time()).round() as u64);
+        bar.set_message(format!("{:.4} / {:.4} s, step {}", sim.time(), sim.stop_time(), sim.step));
+        if args.quiet {
+            eprintln!("step {} t = {} s", sim.step, sim.time());
+        }
+    }
+    bar.finish_and_clear();
+    if newton > 0 || cuts > 0 {
+        csv.write_row(&row(&sim, newton, cuts, start)?)?;
+    }
+    csv.flush()?;
+    snapshot(&sim, dir, &mut pvd)?;
+    sim.checkpoint().write(&dir.join(CHECKPOINT))?;
+    if scene.output.plots {
+        let rows = homeostat::output::csv::read_csv(dir.join(SERIES))?;
+        plot::stress_vs_time(dir.join("stress_time.png"), &rows, &[])?;
+        if let Some(c) = driven_component(&scene.protocol) {
+            plot::stress_vs_strain(dir.join("stress_strain.png"), &rows, c, c)?;
+        }
+    }
+    let c = &sim.counters;
+    eprintln!(
+        "{} steps to t = {} s in {:.1} s: {} Newton iterations ({} mixed), {} cuts; assembly {:.1} s, factorisation {:.1} s, solves {:.1} s",
+        c.steps, sim.time(), start.elapsed().as_secs_f64(), c.newton_iterations, c.mixed_iterations, c.step_cuts,
+        c.assembly_seconds, c.factor_seconds, c.solve_seconds
+    );
+    if let Some(e) = failure {
+        bail!("{e} (state at t = {} s saved in {})", sim.time(), dir.join(CHECKPOINT).display());
+    }
+    if interrupted.load(Ordering::SeqCst) {
+        eprintln!("interrupted: checkpoint at t = {} s in {}; continue with --resume", sim.time(), dir.join(CHECKPOINT).display());
+        std::process::exit(130);
+    }
+    println!("{}", dir.display());
+    Ok(())
+}

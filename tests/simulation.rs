@@ -1,0 +1,167 @@
+//! The simulation pipeline: protocols, mixed control through the scene, time stepping, and
+//! checkpoint/restart reproducing the uninterrupted run bit for bit.
+
+use homeostat::rve::{self, RveGeometry};
+use homeostat::scene::{Protocol, Scene};
+use homeostat::simulation::{protocol_target, Checkpoint, Simulation};
+use nalgebra::{Matrix3, Vector3};
+
+fn network() -> RveGeometry {
+    rve::random_geometry(40, Vector3::new(12.0, 12.0, 12.0), 4, 7)
+}
+
+fn scene(text: &str) -> Scene {
+    Scene::from_toml_str(text, "test.toml").unwrap()
+}
+
+const UNIAXIAL: &str = r#"
+[effects.drag]
+viscosity = 6.9e-4
+[protocol]
+kind = "uniaxial_stress"
+axis = 3
+strain = 0.02
+duration = 6.0
+[solver]
+time_step = 1.0
+linear_solver = "lu"
+"#;
+
+fn bits(m: &Matrix3<f64>) -> Vec<u64> {
+    m.iter().map(|v| v.to_bits()).collect()
+}
+
+fn state_bits(s: &Simulation) -> Vec<u64> {
+    let st = &s.solver.state;
+    let mut out: Vec<u64> = st.nodes.positions.iter().flat_map(|x| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>()).collect();
+    out.extend(st.nodes.triads.iter().flat_map(|q| q.coords.iter().map(|v| v.to_bits()).collect::<Vec<_>>()));
+    out.extend(bits(&st.f));
+    out.push(st.time.to_bits());
+    out
+}
+
+#[test]
+fn checkpoint_restart_reproduces_the_uninterrupted_run_bit_for_bit() {
+    let g = network();
+    let mut full = Simulation::new(scene(UNIAXIAL), &g).unwrap();
+    full.advance(6.0).unwrap();
+    assert_eq!(full.step, 6);
+
+    let mut first = Simulation::new(scene(UNIAXIAL), &g).unwrap();
+    first.advance(3.0).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("checkpoint.json");
+    first.checkpoint().write(&path).unwrap();
+    drop(first);
+    let c = Checkpoint::read(&path).unwrap();
+    let mut resumed = Simulation::new(c.scene.clone(), &g).unwrap();
+    resumed.restore(&c).unwrap();
+    assert_eq!(resumed.step, 3);
+    resumed.advance(3.0).unwrap();
+
+    assert_eq!(resumed.step, full.step);
+    assert_eq!(state_bits(&resumed), state_bits(&full), "state differs after restart");
+    assert_eq!(bits(&resumed.stress().unwrap()), bits(&full.stress().unwrap()));
+    assert_eq!(resumed.effect_counters(), full.effect_counters());
+    let (a, b) = (&resumed.counters, &full.counters);
+    assert_eq!(
+        (a.steps, a.newton_iterations, a.step_cuts, a.mixed_iterations),
+        (b.steps, b.newton_iterations, b.step_cuts, b.mixed_iterations)
+    );
+    // The restart is not vacuous: the state moved and the loading is not trivial.
+    assert!(full.stress().unwrap()[(2, 2)] > 0.0);
+}
+
+#[test]
+fn restore_rejects_a_checkpoint_of_another_network_and_keeps_the_state() {
+    let mut a = Simulation::new(scene(UNIAXIAL), &network()).unwrap();
+    a.step().unwrap();
+    let c = a.checkpoint();
+    let other = rve::random_geometry(41, Vector3::new(12.0, 12.0, 12.0), 4, 7);
+    let mut b = Simulation::new(scene(UNIAXIAL), &other).unwrap();
+    let before = state_bits(&b);
+    let err = b.restore(&c).unwrap_err().to_string();
+    assert!(err.contains("different network"), "{err}");
+    assert_eq!(state_bits(&b), before);
+}
+
+#[test]
+fn uniaxial_stress_protocol_keeps_the_lateral_faces_traction_free() {
+    // Quasi-static: every component but P33 vanishes (to the mixed-control tolerance).
+    let quasi_static = UNIAXIAL.replace("[effects.drag]\nviscosity = 6.9e-4\n", "");
+    let mut s = Simulation::new(scene(&quasi_static), &network()).unwrap();
+    assert!(s.solver.rve.is_quasi_static());
+    s.advance(6.0).unwrap();
+    let p = s.stress().unwrap();
+    let f = s.solver.state.f;
+    assert!((f[(2, 2)] - 1.02).abs() < 1e-14, "F33 = {}", f[(2, 2)]);
+    assert!(p[(2, 2)] > 0.0);
+    for i in 0..3 {
+        for j in 0..3 {
+            if (i, j) != (2, 2) {
+                assert!(p[(i, j)].abs() <= 1e-6 * p[(2, 2)], "P[{i}{j}] = {} vs P33 = {}", p[(i, j)], p[(2, 2)]);
+            }
+        }
+    }
+    // Lateral contraction of a network in tension.
+    assert!(f[(0, 0)] < 1.0 && f[(1, 1)] < 1.0, "F = {f}");
+    // Times are k·Δt exactly.
+    assert_eq!(s.time(), 6.0);
+
+    // With drag the fluid takes a torque: the network's P₁₂ and P₂₁ are equal and opposite
+    // (their sum is controlled), small against P₃₃; everything else vanishes as before.
+    let mut d = Simulation::new(scene(UNIAXIAL), &network()).unwrap();
+    d.advance(6.0).unwrap();
+    let p = d.stress().unwrap();
+    assert!((p[(0, 1)] + p[(1, 0)]).abs() <= 1e-6 * p[(2, 2)]);
+    assert!(p[(0, 1)].abs() <= 1e-3 * p[(2, 2)], "P12 = {} vs P33 = {}", p[(0, 1)], p[(2, 2)]);
+    for (i, j) in [(0, 0), (1, 1), (0, 2), (2, 0), (1, 2), (2, 1)] {
+        assert!(p[(i, j)].abs() <= 1e-6 * p[(2, 2)], "P[{i}{j}] = {} vs P33 = {}", p[(i, j)], p[(2, 2)]);
+    }
+}
+
+#[test]
+fn quasi_static_scene_steps_in_time_without_drag() {
+    let text = r#"
+[protocol]
+kind = "uniaxial_strain"
+axis = 1
+strain = 0.01
+duration = 1.0
+[solver]
+time_step = 0.25
+"#;
+    let mut s = Simulation::new(scene(text), &network()).unwrap();
+    assert!(s.solver.rve.is_quasi_static());
+    s.advance(1.0).unwrap();
+    assert_eq!(s.step, 4);
+    assert_eq!(s.time(), 1.0);
+    assert!((s.solver.state.f[(0, 0)] - 1.01).abs() < 1e-15);
+    assert!(s.stress().unwrap()[(0, 0)] > 0.0);
+    assert!(s.effect_counters().is_empty());
+}
+
+#[test]
+fn protocol_targets_follow_their_definitions() {
+    let table = Protocol::Table {
+        times: vec![0.0, 2.0, 4.0],
+        f: vec![
+            [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            [1.0, 0.0, 0.2, 0.0, 1.0, 0.0, 0.0, 0.0, 1.1],
+            [1.0, 0.0, 0.2, 0.0, 1.0, 0.0, 0.0, 0.0, 1.1],
+        ],
+        stress_free: vec![[1, 1]],
+    };
+    let t = protocol_target(&table, 1.0);
+    assert!((t.f[(0, 2)] - 0.1).abs() < 1e-15 && (t.f[(2, 2)] - 1.05).abs() < 1e-15);
+    assert!(t.stress_mask[0][0] && !t.stress_mask[2][2]);
+    let t = protocol_target(&table, 10.0);
+    assert_eq!(t.f[(2, 2)], 1.1);
+    let shear = Protocol::SimpleShear { component: [2, 3], amount: 0.3, duration: 3.0 };
+    let t = protocol_target(&shear, 1.0);
+    assert!((t.f[(1, 2)] - 0.1).abs() < 1e-15 && t.f[(2, 1)] == 0.0);
+    let uni = Protocol::UniaxialStress { axis: 1, strain: -0.1, duration: 2.0 };
+    let t = protocol_target(&uni, 5.0);
+    assert_eq!(t.f[(0, 0)], 0.9);
+    assert!(!t.stress_mask[0][0] && t.stress_mask[1][1] && t.stress_mask[0][1]);
+}
