@@ -1,0 +1,137 @@
+//! `homeostat run`: the outputs a run writes, resuming from a checkpoint reproduces the
+//! uninterrupted run, Ctrl-C leaves a checkpoint and a clean exit, bad scenes fail with the file
+//! and line.
+
+use std::path::Path;
+use std::process::Command;
+
+use homeostat::network::{Fiber, Network};
+use homeostat::output::csv::read_csv;
+use homeostat::rve;
+use nalgebra::Vector3;
+
+fn write_network(dir: &Path) {
+    let g = rve::random_geometry(40, Vector3::new(12.0, 12.0, 12.0), 4, 11);
+    let net = Network {
+        box_size: [g.box_lengths.x, g.box_lengths.y, g.box_lengths.z],
+        nodes: g.nodes.iter().map(|x| [x.x, x.y, x.z]).collect(),
+        fibers: g.fibers.iter().map(|&(a, b, shift)| Fiber { a, b, shift }).collect(),
+        generator: None,
+    };
+    net.write_json(dir.join("net.json")).unwrap();
+}
+
+fn scene(dir: &Path, duration: f64, dt: f64) -> std::path::PathBuf {
+    let text = format!(
+        r#"description = "cli test"
+[rve]
+network_file = "net.json"
+[effects.drag]
+viscosity = 6.9e-4
+[protocol]
+kind = "uniaxial_stress"
+axis = 3
+strain = 0.01
+duration = {duration}
+[solver]
+time_step = {dt}
+[output]
+vtk_every = 2
+"#
+    );
+    let path = dir.join("scene.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn homeostat(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_homeostat")).args(args).output().unwrap()
+}
+
+#[test]
+fn a_run_writes_series_plots_snapshots_and_a_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    write_network(dir.path());
+    let s = scene(dir.path(), 4.0, 1.0);
+    let out = dir.path().join("out");
+    let r = homeostat(&["run", s.to_str().unwrap(), "-o", out.to_str().unwrap(), "--quiet"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let rows = read_csv(out.join("series.csv")).unwrap();
+    assert_eq!(rows.len(), 5, "initial row + one per step");
+    assert_eq!(rows[0].time, 0.0);
+    assert_eq!(rows[4].time, 4.0);
+    assert!((rows[4].f[(2, 2)] - 1.01).abs() < 1e-14);
+    assert!(rows[4].p[(2, 2)] > 0.0 && rows[4].p[(0, 0)].abs() < 1e-6 * rows[4].p[(2, 2)]);
+    assert!(rows.windows(2).all(|w| w[1].p[(2, 2)] > w[0].p[(2, 2)]), "tension grows with the stretch");
+    assert_eq!(rows[4].effect_counters[0].0, "drag.steps");
+    for f in ["stress_time.png", "stress_strain.png", "rve.pvd", "checkpoint.json", "network.json", "scene.toml"] {
+        assert!(out.join(f).is_file(), "missing {f}");
+    }
+    let png = std::fs::read(out.join("stress_strain.png")).unwrap();
+    assert_eq!(&png[..4], b"\x89PNG");
+    // Snapshots: initial, steps 2 (vtk_every) and the final one.
+    let pvd = std::fs::read_to_string(out.join("rve.pvd")).unwrap();
+    assert_eq!(pvd.matches("<DataSet").count(), 3, "{pvd}");
+    assert!(out.join("vtk/rve_000000.vtu").is_file() && out.join("vtk/rve_000004.vtu").is_file());
+}
+
+#[test]
+fn resuming_reproduces_the_uninterrupted_run() {
+    let dir = tempfile::tempdir().unwrap();
+    write_network(dir.path());
+    let s = scene(dir.path(), 4.0, 1.0);
+    let (full, part) = (dir.path().join("full"), dir.path().join("part"));
+    let r = homeostat(&["run", s.to_str().unwrap(), "-o", full.to_str().unwrap(), "--quiet"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let r = homeostat(&["run", s.to_str().unwrap(), "-o", part.to_str().unwrap(), "--quiet", "--until", "2"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_eq!(read_csv(part.join("series.csv")).unwrap().len(), 3);
+    let r = homeostat(&["run", s.to_str().unwrap(), "-o", part.to_str().unwrap(), "--quiet", "--resume"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let (a, b) = (read_csv(full.join("series.csv")).unwrap(), read_csv(part.join("series.csv")).unwrap());
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!((x.step, x.time.to_bits()), (y.step, y.time.to_bits()));
+        assert_eq!(x.f, y.f);
+        assert_eq!(x.p, y.p, "P differs at step {}", x.step);
+        assert_eq!(x.energy_density.to_bits(), y.energy_density.to_bits());
+        assert_eq!(x.effect_counters, y.effect_counters);
+    }
+}
+
+#[test]
+fn ctrl_c_writes_a_checkpoint_and_exits_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    write_network(dir.path());
+    let s = scene(dir.path(), 2000.0, 1.0);
+    let out = dir.path().join("out");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_homeostat"))
+        .args(["run", s.to_str().unwrap(), "-o", out.to_str().unwrap(), "--quiet"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let series = out.join("series.csv");
+    let start = std::time::Instant::now();
+    while read_csv(&series).map(|r| r.len()).unwrap_or(0) < 3 {
+        assert!(start.elapsed().as_secs() < 120, "the run made no progress");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130));
+    let c = homeostat::simulation::Checkpoint::read(&out.join("checkpoint.json")).unwrap();
+    assert!(c.step >= 2 && c.step < 2000, "checkpoint at step {}", c.step);
+    let rows = read_csv(&series).unwrap();
+    assert_eq!(rows.last().unwrap().step, c.step, "series ends at the checkpoint");
+}
+
+#[test]
+fn a_bad_scene_fails_with_file_line_and_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.toml");
+    std::fs::write(&path, "[solver]\ntime_step = -1.0\n").unwrap();
+    let r = homeostat(&["run", path.to_str().unwrap(), "-o", dir.path().join("o").to_str().unwrap()]);
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("bad.toml:2") && err.contains("solver.time_step"), "{err}");
+}
