@@ -43,6 +43,49 @@ struct Args {
     /// Output directory.
     #[arg(long, default_value = "target/passive_stiffness")]
     out: PathBuf,
+    /// Do not run: redo the table, fits and log–log plot from a `runs.csv` of an earlier sweep.
+    #[arg(long, value_name = "runs.csv")]
+    from_csv: Option<PathBuf>,
+}
+
+const CSV_HEADER: &str = "edge_um,concentration_mg_per_ml,seed,nodes,dofs,E_Pa,secant_1pct_Pa,lateral_ratio,newton_iterations,mixed_iterations,step_cuts,generate_s,solve_s\n";
+
+fn runs_csv(runs: &[Run]) -> String {
+    let mut csv = String::from(CSV_HEADER);
+    for r in runs {
+        csv += &format!(
+            "{},{},{},{},{},{:e},{:e},{:.4},{},{},{},{:.2},{:.2}\n",
+            r.edge, r.concentration, r.seed, r.nodes, r.dofs, r.youngs_modulus, r.secant_final, r.lateral_ratio,
+            r.newton_iterations, r.mixed_iterations, r.step_cuts, r.generate_seconds, r.solve_seconds
+        );
+    }
+    csv
+}
+
+fn load_runs(path: &std::path::Path) -> Result<Vec<Run>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut runs = Vec::new();
+    for line in text.lines().skip(1).filter(|l| !l.trim().is_empty()) {
+        let v: Vec<&str> = line.split(',').collect();
+        anyhow::ensure!(v.len() == 13, "{}: expected 13 columns, got {}", path.display(), v.len());
+        runs.push(Run {
+            edge: v[0].parse()?,
+            concentration: v[1].parse()?,
+            seed: v[2].parse()?,
+            nodes: v[3].parse()?,
+            dofs: v[4].parse()?,
+            youngs_modulus: v[5].parse()?,
+            secant_final: v[6].parse()?,
+            lateral_ratio: v[7].parse()?,
+            newton_iterations: v[8].parse()?,
+            mixed_iterations: v[9].parse()?,
+            step_cuts: v[10].parse()?,
+            generate_seconds: v[11].parse()?,
+            solve_seconds: v[12].parse()?,
+            curve: Vec::new(),
+        });
+    }
+    Ok(runs)
 }
 
 /// One run's result.
@@ -136,6 +179,7 @@ fn run_one(base: &Scene, concentration: f64, seed: u64, edge: f64, steps: Option
 }
 
 fn plot(runs: &[Run], fits: &[(f64, f64, f64, f64, f64)], path: &std::path::Path) -> Result<()> {
+    anyhow::ensure!(homeostat::plot_font::register_sans_serif(), "the plot font could not be registered");
     let root = BitMapBackend::new(path, (900, 650)).into_drawing_area();
     root.fill(&WHITE)?;
     let (cmin, cmax) = runs.iter().fold((f64::MAX, f64::MIN), |(a, b), r| (a.min(r.concentration), b.max(r.concentration)));
@@ -179,6 +223,7 @@ fn plot(runs: &[Run], fits: &[(f64, f64, f64, f64, f64)], path: &std::path::Path
 }
 
 fn plot_curves(runs: &[Run], path: &std::path::Path) -> Result<()> {
+    anyhow::ensure!(homeostat::plot_font::register_sans_serif(), "the plot font could not be registered");
     let root = BitMapBackend::new(path, (900, 650)).into_drawing_area();
     root.fill(&WHITE)?;
     let smax = runs.iter().flat_map(|r| r.curve.iter().map(|p| p.1)).fold(0.0f64, f64::max).max(1e-12);
@@ -213,12 +258,23 @@ fn plot_curves(runs: &[Run], path: &std::path::Path) -> Result<()> {
 }
 
 fn main() -> Result<()> {
-    let args = Args::parse();
+    let mut args = Args::parse();
     std::fs::create_dir_all(&args.out)?;
     let base = Scene::preset("passive_stiffness").context("the passive_stiffness preset is missing")?;
     let total = args.concentrations.len() * args.seeds.len() * args.edges.len();
     let mut runs = Vec::new();
-    for &edge in &args.edges {
+    if let Some(path) = &args.from_csv {
+        runs = load_runs(path)?;
+        let distinct = |v: Vec<f64>| {
+            let mut v = v;
+            v.sort_by(f64::total_cmp);
+            v.dedup();
+            v
+        };
+        args.edges = distinct(runs.iter().map(|r| r.edge).collect());
+        args.concentrations = distinct(runs.iter().map(|r| r.concentration).collect());
+    }
+    for &edge in args.edges.iter().filter(|_| args.from_csv.is_none()) {
         for &c in &args.concentrations {
             for &seed in &args.seeds {
                 let r = run_one(&base, c, seed, edge, args.steps)?;
@@ -236,18 +292,11 @@ fn main() -> Result<()> {
                     r.solve_seconds
                 );
                 runs.push(r);
+                // Rewritten after every run, so a long sweep that is stopped keeps its results.
+                std::fs::write(args.out.join("runs.csv"), runs_csv(&runs))?;
             }
         }
     }
-    let mut csv = String::from("edge_um,concentration_mg_per_ml,seed,nodes,dofs,E_Pa,secant_1pct_Pa,lateral_ratio,newton_iterations,mixed_iterations,step_cuts,generate_s,solve_s\n");
-    for r in &runs {
-        csv += &format!(
-            "{},{},{},{},{},{:e},{:e},{:.4},{},{},{},{:.2},{:.2}\n",
-            r.edge, r.concentration, r.seed, r.nodes, r.dofs, r.youngs_modulus, r.secant_final, r.lateral_ratio,
-            r.newton_iterations, r.mixed_iterations, r.step_cuts, r.generate_seconds, r.solve_seconds
-        );
-    }
-    std::fs::write(args.out.join("runs.csv"), csv)?;
     let mut fits = Vec::new();
     println!("| edge (µm) | ρ (mg/ml) | nodes (mean) | E mean (Pa) | E min–max (Pa) | secant at 1 % (Pa) | solve time per run (s, mean) |");
     println!("|---|---|---|---|---|---|---|");
@@ -292,7 +341,9 @@ fn main() -> Result<()> {
     } else {
         eprintln!("one concentration only: no power-law fit or log–log plot");
     }
-    plot_curves(&runs, &args.out.join("curves.png"))?;
+    if args.from_csv.is_none() {
+        plot_curves(&runs, &args.out.join("curves.png"))?;
+    }
     let summary = serde_json::json!({
         "runs": runs,
         "fits": fits.iter().map(|&(edge, n, a, se, half)| serde_json::json!({

@@ -126,6 +126,7 @@ impl RveSolver {
         let saved_steps = self.newton.config.initial_steps;
         self.newton.config.initial_steps = pieces.max(1);
         let result = self.newton.solve_path(&mut self.rve, &mut state, 0.0, 1.0);
+        self.rve.warm_start = None;
         self.newton.config.initial_steps = saved_steps;
         match result {
             Ok(report) => Ok((state, report)),
@@ -291,6 +292,8 @@ impl RveSolver {
                 let dt = if overdamped { duration / steps as f64 } else { 0.0 };
                 if it > 0 {
                     self.rve.effects = effects_start.clone();
+                    // Start Newton from the last outer iterate (F changed only slightly).
+                    self.rve.warm_start = Some(self.state.clone());
                 }
                 let (state, r) = match self.solve_from(&step_start, &f, dt, 1) {
                     Ok(v) => v,

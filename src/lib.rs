@@ -34,6 +34,7 @@ pub mod material_point;
 pub mod network;
 pub mod newton;
 pub mod output;
+pub mod plot_font;
 pub mod rotation;
 pub mod rve;
 pub mod scene;

@@ -192,6 +192,9 @@ pub struct Rve {
     pub(crate) f_end: Matrix3<f64>,
     pub(crate) duration: f64,
     pub(crate) step: StepStart,
+    /// A first iterate for the next single-step solve (mixed control re-solving the same time
+    /// step with an updated F): used once, instead of the affine predictor from the step start.
+    pub(crate) warm_start: Option<RveState>,
 }
 
 impl Rve {
@@ -266,6 +269,7 @@ impl Rve {
             f_end: Matrix3::identity(),
             duration: 0.0,
             step: StepStart::default(),
+            warm_start: None,
         })
     }
 
@@ -459,10 +463,23 @@ impl NonlinearProblem for Rve {
         if !self.is_quasi_static() {
             state.time += self.step.dt;
         }
-        // Affine predictor: keep the fluctuation w = x − F·X.
-        let df = f1 - f0;
-        for (x, xr) in state.nodes.positions.iter_mut().zip(&self.reference_positions) {
-            *x += df * xr;
+        // Affine predictor: keep the fluctuation w = x − F·X (of the warm start if one is set
+        // for this whole-path step, else of the step start).
+        let warm = if lambda0 == 0.0 && lambda1 == 1.0 { self.warm_start.take() } else { None };
+        match warm.filter(|w| w.nodes.positions.len() == state.nodes.positions.len()) {
+            Some(w) => {
+                let df = f1 - w.f;
+                for ((x, xw), xr) in state.nodes.positions.iter_mut().zip(&w.nodes.positions).zip(&self.reference_positions) {
+                    *x = xw + df * xr;
+                }
+                state.nodes.triads.clone_from(&w.nodes.triads);
+            }
+            None => {
+                let df = f1 - f0;
+                for (x, xr) in state.nodes.positions.iter_mut().zip(&self.reference_positions) {
+                    *x += df * xr;
+                }
+            }
         }
         state.f = f1;
     }

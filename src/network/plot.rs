@@ -11,12 +11,8 @@ use super::descriptors::{direction_cosines, normalised_lengths, valency_histogra
 use super::io::{Network, NetworkError};
 use super::{GenerationReport, GeneratorConfig};
 
-static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
-
 fn register_font() -> Result<(), NetworkError> {
-    static ONCE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    let ok = *ONCE.get_or_init(|| plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_ok());
-    if ok {
+    if crate::plot_font::register_sans_serif() {
         Ok(())
     } else {
         Err(NetworkError::Report("the shipped TTF font could not be registered".into()))

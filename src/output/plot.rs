@@ -12,13 +12,9 @@ use plotters::prelude::*;
 
 use super::{OutputError, Result, SeriesRow};
 
-static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
-
 /// Registers the shipped font as plotters' `sans-serif` family (once per process).
 fn register_font(path: &Path) -> Result<()> {
-    static ONCE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    let ok = *ONCE.get_or_init(|| plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_ok());
-    if ok {
+    if crate::plot_font::register_sans_serif() {
         Ok(())
     } else {
         Err(OutputError::Plot {
