@@ -165,3 +165,28 @@ fn protocol_targets_follow_their_definitions() {
     assert_eq!(t.f[(0, 0)], 0.9);
     assert!(!t.stress_mask[0][0] && t.stress_mask[1][1] && t.stress_mask[0][1]);
 }
+
+#[test]
+fn hard_cases_large_uniaxial_tension_and_compression_under_mixed_control_stay_finite() {
+    for (strain, sign) in [(0.5, 1.0), (-0.2, -1.0)] {
+        let text = format!(
+            "[effects.drag]\nviscosity = 6.9e-4\n[protocol]\nkind = \"uniaxial_stress\"\naxis = 1\nstrain = {strain}\nduration = 10.0\n[solver]\ntime_step = 1.0\n"
+        );
+        let mut s = Simulation::new(scene(&text), &network()).unwrap();
+        while !s.finished() {
+            s.step().unwrap_or_else(|e| panic!("strain {strain}: {e}"));
+            let p = s.stress().unwrap();
+            assert!(p.iter().all(|v| v.is_finite()), "strain {strain}: P = {p}");
+            assert!(sign * p[(0, 0)] > 0.0, "strain {strain}: P11 = {}", p[(0, 0)]);
+            for (i, j) in [(1, 1), (2, 2), (0, 1), (0, 2), (1, 0), (2, 0)] {
+                assert!(p[(i, j)].abs() <= 1e-6 * p[(0, 0)].abs(), "strain {strain}: P[{i}{j}] = {}", p[(i, j)]);
+            }
+            // The spin pair about the loading axis: its sum is controlled; the difference is the
+            // fluid's torque at this fast rate (5 %/s), small against P11.
+            assert!((p[(1, 2)] + p[(2, 1)]).abs() <= 1e-6 * p[(0, 0)].abs());
+            assert!(p[(1, 2)].abs() <= 0.05 * p[(0, 0)].abs(), "strain {strain}: P23 = {} vs P11 = {}", p[(1, 2)], p[(0, 0)]);
+        }
+        assert!((s.solver.state.f[(0, 0)] - (1.0 + strain)).abs() < 1e-14);
+        assert!(s.solver.state.f.determinant() > 0.0);
+    }
+}
