@@ -4,6 +4,8 @@
 # runs pytest. Tests with a custom logger run in their own pytest process, because fmpy's global
 # logger proxy crashes a process that mixes a custom logger with the default callbacks.
 # Exits non-zero on any failure; pytest's exit code 5 (no tests collected) counts as a failure.
+# CARGO_TARGET_DIR selects the cargo target directory (default target/); the FMU is always packed
+# to fmu/Homeostat.fmu (with the shipped scenes and pre-generated networks, see docs/FMU.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 TARGET_DIR="${CARGO_TARGET_DIR:-target}"

@@ -15,9 +15,9 @@ fn packed_fmu() -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("fmu").join("Homeostat.fmu");
     let report = pack(&PackOptions {
-        library: so,
-        root: PathBuf::from(env!("CARGO_MANIFEST_DIR")),
-        output: out.clone(),
+        // no networks: these tests use the neo-Hookean model (tests/fmu_resources.rs packs them)
+        networks: Vec::new(),
+        ..PackOptions::new(so, PathBuf::from(env!("CARGO_MANIFEST_DIR")), out.clone())
     })
     .unwrap();
     for e in [

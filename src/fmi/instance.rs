@@ -269,7 +269,7 @@ impl Instance {
         match &inst.resource_dir {
             None => inst.log(
                 Status::Warning,
-                "fmi2Instantiate: no resource location; scene presets cannot be resolved",
+                "fmi2Instantiate: no resource location; only the compiled-in scene presets are available and networks are generated",
             ),
             Some(d) if !d.is_dir() => {
                 let msg = format!(

@@ -1,8 +1,11 @@
 """Shared fixtures for the FMU tests (fmpy from PyPI is the independent FMI 2.0 importer).
 
 The FMU is fmu/Homeostat.fmu, built by scripts/test-python.sh (or set HOMEOSTAT_FMU).
-Every test uses the analytic neo-Hookean material point (parameter model = "neo-hookean") until the
-RVE is registered as the default model; tests marked `rve_switch` should then also run with the RVE.
+Tests of the FMI layer use the analytic neo-Hookean material point (model = "neo-hookean"), whose
+stresses are known in closed form. Tests marked `rve_switch` take a `model` argument and run twice,
+with the neo-Hookean model and with the RVE (model = "rve", the default model, on the small 40 um
+RVE of helpers.RVE_PARAMS); the test ids end in [neo-hookean] or [rve] (-k matches marker names
+too; -k "not neo" drops the neo-Hookean variants).
 """
 import os
 import pathlib
@@ -13,7 +16,16 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
 def pytest_configure(config):
-    config.addinivalue_line("markers", "rve_switch: switch to the RVE default model once it is registered")
+    config.addinivalue_line("markers", "rve_switch: runs with the neo-Hookean test model and with the RVE (argument `model`)")
+
+
+def pytest_generate_tests(metafunc):
+    if metafunc.definition.get_closest_marker("rve_switch") is not None:
+        from helpers import MODELS
+
+        if "model" not in metafunc.fixturenames:
+            raise pytest.UsageError(f"{metafunc.function.__name__} is marked rve_switch but takes no `model` argument")
+        metafunc.parametrize("model", MODELS)
 
 
 @pytest.fixture(scope="session")

@@ -94,3 +94,29 @@ def test_wrong_guid_fails_instantiation_with_a_message(model_description, unzipd
     with pytest.raises(Exception):
         fmu.instantiate(callbacks=callbacks)
     assert any("GUID" in m for _, _, _, m in MESSAGES)
+
+
+def test_an_unknown_scene_is_rejected_with_the_list_of_presets(model_description, unzipdir, vr, callbacks):
+    from helpers import set_parameters, RVE_PARAMS
+
+    fmu = _slave(model_description, unzipdir, "scene")
+    fmu.instantiate(callbacks=callbacks)
+    set_parameters(fmu, vr, {**RVE_PARAMS, "scene": "no_such_scene"})
+    fmu.enterInitializationMode()
+    with pytest.raises(FMICallException) as e:
+        fmu.exitInitializationMode()
+    assert e.value.status == 3
+    errors = [m for _, s, _, m in MESSAGES if s == 3]
+    assert any("no scene preset 'no_such_scene'" in m for m in errors), errors
+    message = next(m for m in errors if "no_such_scene" in m)
+    for preset in ("default", "passive_stiffness", "shear", "relaxation", "quasi_static"):
+        assert preset in message, message
+    # a missing scene file (a path, relative to resources/) is named too
+    fmu.reset()
+    MESSAGES.clear()
+    set_parameters(fmu, vr, {**RVE_PARAMS, "scene": "scenes/missing.toml"})
+    fmu.enterInitializationMode()
+    with pytest.raises(FMICallException):
+        fmu.exitInitializationMode()
+    assert any("missing.toml" in m for _, s, _, m in MESSAGES if s == 3), MESSAGES
+    fmu.freeInstance()

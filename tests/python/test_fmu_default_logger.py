@@ -1,7 +1,10 @@
 """FMU tests with fmpy's default callbacks only (one logger style per process: fmpy's global
 logger proxy crashes a process that mixes styles; the custom-logger tests run in their own
 pytest process, see test_fmu_custom_logger.py)."""
+import pathlib
+import shutil
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -9,7 +12,26 @@ from fmpy import simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
-from helpers import E_NAMES, F_NAMES, LAMBDA, MU, P_NAMES, SAMPLE_F, SIGMA_NAMES, slave, vrs
+from helpers import (
+    E_NAMES,
+    F_NAMES,
+    LAMBDA,
+    MU,
+    P_NAMES,
+    RVE_F,
+    RVE_NETWORK,
+    RVE_PARAMS,
+    SAMPLE_F,
+    SIGMA_NAMES,
+    slave,
+    vrs,
+)
+
+
+def case(model):
+    """A deformation and a communication step size for a model: the RVE steps 1 s (one internal
+    step of RVE_PARAMS), the neo-Hookean model 0.1 s."""
+    return (RVE_F, 1.0) if model == "rve" else (SAMPLE_F, 0.1)
 
 
 def test_validate_fmu_reports_no_problems(fmu_path):
@@ -31,7 +53,10 @@ def test_model_description_declares_capabilities(model_description):
 
 
 @pytest.mark.rve_switch
-def test_simulate_with_an_input_ramp_gives_ordered_finite_stresses(fmu_path):
+def test_simulate_with_an_input_ramp_gives_ordered_finite_stresses(fmu_path, model):
+    if model == "rve":
+        _simulate_rve_ramp(fmu_path)
+        return
     signal = np.array([(0.0, 1.0), (1.0, 1.2)], dtype=[("time", np.float64), ("F[1,1]", np.float64)])
     result = simulate_fmu(
         fmu_path,
@@ -61,32 +86,80 @@ def test_simulate_with_an_input_ramp_gives_ordered_finite_stresses(fmu_path):
     assert result["sigma[1,1]"][-1] == pytest.approx(p11[-1], rel=1e-12)
 
 
+def _simulate_rve_ramp(fmu_path):
+    # F33 ramped 1 -> 1.04 over 4 s, five 1 s steps (one internal step each) of the small RVE
+    signal = np.array([(0.0, 1.0), (4.0, 1.04)], dtype=[("time", np.float64), ("F[3,3]", np.float64)])
+    result = simulate_fmu(
+        fmu_path,
+        fmi_type="CoSimulation",
+        start_values=dict(RVE_PARAMS),
+        input=signal,
+        stop_time=5.0,
+        output_interval=1.0,
+        output=["P[3,3]", "P[1,1]", "sigma[3,3]", "strain_energy_density", "newton_iterations", "drag.steps"],
+    )
+    p33 = result["P[3,3]"]
+    for name in result.dtype.names:
+        assert np.all(np.isfinite(result[name])), name
+    assert len(p33) == 6
+    # reference state, then a step at F = I (the input is held from the left end of each step)
+    assert p33[0] == 0.0 and abs(p33[1]) < 1e-9
+    # F33 = 1.01, 1.02, 1.03, 1.04 over the next steps: tension, growing with the stretch
+    assert np.all(p33[2:] > 0), p33
+    assert np.all(np.diff(p33[1:]) > 0), p33
+    assert np.all(np.diff(result["strain_energy_density"][1:]) > 0)
+    assert np.all(result["newton_iterations"][2:] > 0)
+    # the drag counter counts the internal steps begun by the viscous background
+    assert list(result["drag.steps"]) == [0, 1, 2, 3, 4, 5]
+
+
 @pytest.mark.rve_switch
-def test_state_rollback_is_bit_for_bit(model_description, unzipdir, vr):
-    fmu = slave(model_description, unzipdir, vr, "rollback")
-    fv, pv = vrs(vr, F_NAMES), vrs(vr, P_NAMES + SIGMA_NAMES)
-    fmu.setReal(fv, list(SAMPLE_F.ravel()))
-    fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.1)
+def test_state_rollback_is_bit_for_bit(model_description, unzipdir, vr, model):
+    f0, h = case(model)
+    fmu = slave(model_description, unzipdir, vr, "rollback", model=model)
+    fv, pv = vrs(vr, F_NAMES), vrs(vr, P_NAMES + SIGMA_NAMES + ["strain_energy_density"])
+    iv = vrs(vr, ["newton_iterations", "internal_steps", "drag.steps", "drag.evaluations"])
+    fmu.setReal(fv, list(f0.ravel()))
+    fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=h)
     state = fmu.getFMUstate()
 
-    def run():
-        out = []
+    def run(fmu=fmu):
+        out, counts = [], []
         for k in range(3):
-            fmu.setReal(fv, list((SAMPLE_F * (1 + 0.01 * k)).ravel()))
-            fmu.doStep(currentCommunicationPoint=0.1 + 0.1 * k, communicationStepSize=0.1)
+            fmu.setReal(fv, list((f0 * (1 + 0.01 * k)).ravel()))
+            fmu.doStep(currentCommunicationPoint=h + h * k, communicationStepSize=h)
             out.append(fmu.getReal(pv))
-        return np.array(out)
+            counts.append(fmu.getInteger(iv))
+        assert np.all(np.isfinite(out))
+        return np.array(out), counts
 
-    first = run()
+    first, first_counts = run()
     fmu.setFMUstate(state)
-    second = run()
+    second, second_counts = run()
     assert np.array_equal(first.view(np.uint64), second.view(np.uint64))
+    assert first_counts == second_counts
+    if model == "rve":
+        assert first[-1][P_NAMES.index("P[3,3]")] > 0
+        # drag.steps (internal steps begun, retries after a cut included) counts on from the state
+        assert np.all(np.diff([c[2] for c in first_counts]) >= 1) and first_counts[0][2] >= 2
     # serialised round trip
     fmu.setFMUstate(state)
     data = fmu.serializeFMUstate(state)
     restored = fmu.deSerializeFMUstate(data)
     fmu.setFMUstate(restored)
-    assert np.array_equal(run().view(np.uint64), first.view(np.uint64))
+    third, third_counts = run()
+    assert np.array_equal(third.view(np.uint64), first.view(np.uint64))
+    assert third_counts == first_counts
+    # a serialised state restores into another instance of the same FMU
+    other = slave(model_description, unzipdir, vr, "rollback-other", model=model)
+    imported = other.deSerializeFMUstate(data)
+    other.setFMUstate(imported)
+    fourth, _ = run(other)
+    assert np.array_equal(fourth.view(np.uint64), first.view(np.uint64))
+    other.freeFMUstate(imported)
+    other.terminate()
+    other.freeInstance()
+    print(f"\n[{model}] serialised FMU state: {len(data)} bytes")
     # garbage is rejected
     with pytest.raises(FMICallException):
         fmu.deSerializeFMUstate(b"\x00" * len(data))
@@ -96,7 +169,8 @@ def test_state_rollback_is_bit_for_bit(model_description, unzipdir, vr):
     fmu.freeInstance()
 
 
-def _fd_tangent(fmu, state, inputs, base, outputs, eps=1e-6):
+def _fd_tangent(fmu, state, inputs, base, outputs, t, h, eps):
+    """Central rollback finite differences of the step map: columns d(outputs)/d(inputs[k])."""
     cols = []
     for k in range(len(base)):
         vals = []
@@ -105,57 +179,104 @@ def _fd_tangent(fmu, state, inputs, base, outputs, eps=1e-6):
             x = list(base)
             x[k] += sign * eps
             fmu.setReal(inputs, x)
-            fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.1)
+            fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
             vals.append(np.array(fmu.getReal(outputs)))
         cols.append((vals[0] - vals[1]) / (2 * eps))
     return np.array(cols).T
 
 
+def _dominant_relative_error(a, fd):
+    """max |a - fd| / |a| over the entries with |a| >= 10 % of max |a|, and max |a - fd| / max |a|."""
+    scale = np.max(np.abs(a))
+    dominant = np.abs(a) >= 0.1 * scale
+    return np.max(np.abs(a - fd)[dominant] / np.abs(a)[dominant]), np.max(np.abs(a - fd)) / scale
+
+
 @pytest.mark.rve_switch
-def test_directional_derivative_matches_rollback_finite_differences(model_description, unzipdir, vr):
-    fmu = slave(model_description, unzipdir, vr, "tangent")
-    state = fmu.getFMUstate()
+def test_directional_derivative_matches_rollback_finite_differences(model_description, unzipdir, vr, model):
+    f1, h = case(model)
+    fmu = slave(model_description, unzipdir, vr, "tangent", model=model)
     fv, pv, sv = vrs(vr, F_NAMES), vrs(vr, P_NAMES), vrs(vr, SIGMA_NAMES)
-    base = list(SAMPLE_F.ravel())
-    fd_p = _fd_tangent(fmu, state, fv, base, pv)
-    fd_s = _fd_tangent(fmu, state, fv, base, sv)
+    t = 0.0
+    if model == "rve":
+        # from a deformed, relaxing state: the tangent of the step with the history fixed
+        f0 = np.eye(3)
+        f0[2, 2] = 1.01
+        fmu.setReal(fv, list(f0.ravel()))
+        fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=h)
+        t = h
+    state = fmu.getFMUstate()
+    base = list(f1.ravel())
+    eps = 1e-5 if model == "rve" else 1e-6
+    fd = _fd_tangent(fmu, state, fv, base, pv + sv, t, h, eps)
+    fd_p, fd_s = fd[:9], fd[9:]
     fmu.setFMUstate(state)
     fmu.setReal(fv, base)
-    fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.1)
+    fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+    # the reported tangent is that of the last internal step: with one uncut internal step it is
+    # the derivative of the whole communication step, which the finite differences measure
+    assert fmu.getInteger(vrs(vr, ["internal_steps", "step_cuts"])) == [1, 0]
     a_p = np.array([fmu.getDirectionalDerivative(pv, [fv[k]], [1.0]) for k in range(9)]).T
     a_s = np.array([fmu.getDirectionalDerivative(sv, [fv[k]], [1.0]) for k in range(9)]).T
-    assert np.max(np.abs(a_p - fd_p)) < 1e-6 * MU
-    assert np.max(np.abs(a_s - fd_s)) < 1e-6 * MU
-    # hyperelastic: dP/dF has major symmetry
-    assert np.max(np.abs(a_p - a_p.T)) < 1e-9 * MU
+    # a seed vector is the sum of its columns
+    combo = np.array(fmu.getDirectionalDerivative(pv, [fv[0], fv[8]], [0.5, -2.0]))
+    assert np.allclose(combo, 0.5 * a_p[:, 0] - 2.0 * a_p[:, 8], rtol=1e-12, atol=1e-12 * np.max(np.abs(a_p)))
+    if model == "rve":
+        err_p, err_p_all = _dominant_relative_error(a_p, fd_p)
+        err_s, err_s_all = _dominant_relative_error(a_s, fd_s)
+        print(
+            f"\n[rve] dP/dF max |A| = {np.max(np.abs(a_p)):.4g} Pa; relative error vs rollback FD (eps {eps}): "
+            f"dominant entries P {err_p:.2e}, sigma {err_s:.2e}; all entries / max|A|: P {err_p_all:.2e}, sigma {err_s_all:.2e}"
+        )
+        assert err_p < 1e-3 and err_s < 1e-3
+        assert err_p_all < 1e-3 and err_s_all < 1e-3
+        assert a_p[8, 8] > 0  # dP33/dF33: stiffening in tension
+    else:
+        assert np.max(np.abs(a_p - fd_p)) < 1e-6 * MU
+        assert np.max(np.abs(a_s - fd_s)) < 1e-6 * MU
+        # hyperelastic: dP/dF has major symmetry
+        assert np.max(np.abs(a_p - a_p.T)) < 1e-9 * MU
     fmu.freeFMUstate(state)
     fmu.terminate()
     fmu.freeInstance()
 
 
 @pytest.mark.rve_switch
-def test_strain_input_directional_derivative(model_description, unzipdir, vr):
-    fmu = slave(model_description, unzipdir, vr, "strain", strain=True)
-    state = fmu.getFMUstate()
+def test_strain_input_directional_derivative(model_description, unzipdir, vr, model):
+    _, h = case(model)
+    fmu = slave(model_description, unzipdir, vr, "strain", strain=True, model=model)
     ev, pv = vrs(vr, E_NAMES), vrs(vr, P_NAMES)
     e = np.array([[0.05, 0.01, -0.02], [0.01, -0.03, 0.015], [-0.02, 0.015, 0.08]])
+    eps, t = 1e-6, 0.0
+    if model == "rve":
+        # percent strains, reached in two steps so that the checked step is not cut
+        e, eps, t = 0.1 * e, 1e-5, h
+        fmu.setReal(ev, list((0.5 * e).ravel()))
+        fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=h)
+    state = fmu.getFMUstate()
     for (i, j) in [(0, 0), (0, 1), (1, 2), (2, 2)]:
         seed = [ev[3 * i + j]] if i == j else [ev[3 * i + j], ev[3 * j + i]]
         fmu.setFMUstate(state)
         fmu.setReal(ev, list(e.ravel()))
-        fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.1)
+        fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        if model == "rve":
+            assert fmu.getInteger(vrs(vr, ["internal_steps", "step_cuts"])) == [1, 0]
         dp = np.array(fmu.getDirectionalDerivative(pv, seed, [1.0] * len(seed)))
         fd = []
         for sign in (1, -1):
             fmu.setFMUstate(state)
             x = e.copy()
-            x[i, j] += sign * 1e-6
+            x[i, j] += sign * eps
             if i != j:
-                x[j, i] += sign * 1e-6
+                x[j, i] += sign * eps
             fmu.setReal(ev, list(x.ravel()))
-            fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.1)
+            fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
             fd.append(np.array(fmu.getReal(pv)))
-        assert np.max(np.abs(dp - (fd[0] - fd[1]) / 2e-6)) < 1e-6 * MU
+        fd = (fd[0] - fd[1]) / (2 * eps)
+        if model == "rve":
+            assert np.max(np.abs(dp - fd)) < 1e-3 * np.max(np.abs(dp)), (i, j, dp, fd)
+        else:
+            assert np.max(np.abs(dp - fd)) < 1e-6 * MU
     fmu.freeFMUstate(state)
     fmu.terminate()
     fmu.freeInstance()
@@ -234,21 +355,28 @@ def test_out_of_order_calls_return_error(model_description, unzipdir, vr):
     fmu.freeInstance()
 
 
+@pytest.mark.rve_switch
 @pytest.mark.parametrize(
     "name,value",
     [("F[2,2]", float("nan")), ("F[1,1]", -1.0), ("F[1,1]", 0.0), ("F[3,3]", float("inf"))],
 )
-def test_invalid_inputs_return_error_and_the_instance_frees_cleanly(model_description, unzipdir, vr, name, value):
-    fmu = slave(model_description, unzipdir, vr, "invalid")
-    fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.1)
+def test_invalid_inputs_return_error_and_the_instance_frees_cleanly(model_description, unzipdir, vr, name, value, model):
+    f0, h = case(model)
+    fmu = slave(model_description, unzipdir, vr, "invalid", model=model)
+    fv = vrs(vr, F_NAMES)
+    fmu.setReal(fv, list(f0.ravel()))
+    fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=h)
     good = fmu.getFMUstate()
+    p_good = fmu.getReal(vrs(vr, P_NAMES))
     fmu.setReal([vr[name]], [value])
     with pytest.raises(FMICallException) as e:
-        fmu.doStep(currentCommunicationPoint=0.1, communicationStepSize=0.1)
+        fmu.doStep(currentCommunicationPoint=h, communicationStepSize=h)
     assert e.value.status == 3
+    # the model never saw the input: the outputs are those of the last good step
+    assert fmu.getReal(vrs(vr, P_NAMES)) == p_good
     # documented recovery: restore the last good state and go on
     fmu.setFMUstate(good)
-    fmu.doStep(currentCommunicationPoint=0.1, communicationStepSize=0.1)
+    fmu.doStep(currentCommunicationPoint=h, communicationStepSize=h)
     assert all(np.isfinite(fmu.getReal(vrs(vr, P_NAMES))))
     fmu.freeFMUstate(good)
     fmu.terminate()
@@ -261,3 +389,51 @@ def test_strain_not_positive_definite_is_an_error(model_description, unzipdir, v
     with pytest.raises(FMICallException):
         fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.1)
     fmu.freeInstance()
+
+
+# --- the RVE only: scenes and pre-generated networks ---------------------------------------------
+
+
+@pytest.mark.parametrize("scene", ["shear", "quasi_static", "scenes/relaxation.toml"])
+def test_the_scene_parameter_accepts_presets_and_paths(model_description, unzipdir, vr, scene):
+    fmu = slave(model_description, unzipdir, vr, "scene", model="rve", scene=scene)
+    fmu.setReal(vrs(vr, F_NAMES), list(RVE_F.ravel()))
+    fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1.0)
+    p = fmu.getReal(vrs(vr, P_NAMES))
+    assert all(np.isfinite(p)) and p[8] > 0
+    drag_steps, drag_evaluations = fmu.getInteger(vrs(vr, ["drag.steps", "drag.evaluations"]))
+    if scene == "quasi_static":
+        # no [effects.drag] in the scene: the drag counters read 0
+        assert (drag_steps, drag_evaluations) == (0, 0)
+    else:
+        # FMU parameters override the scene's solver settings: one internal step of 1 s per
+        # 1 s communication step (relaxation.toml has time_step = 0.5, which would give 2);
+        # drag.steps counts the internal steps begun, including the halves after a step cut
+        internal_steps, step_cuts = fmu.getInteger(vrs(vr, ["internal_steps", "step_cuts"]))
+        assert internal_steps == 1
+        assert drag_steps >= internal_steps + step_cuts and drag_evaluations > drag_steps
+    fmu.terminate()
+    fmu.freeInstance()
+
+
+def test_the_shipped_network_gives_the_same_result_as_generating(model_description, unzipdir, vr, tmp_path):
+    shipped = pathlib.Path(unzipdir, "resources", "networks", RVE_NETWORK)
+    assert shipped.is_file(), "homeostat pack ships the small test network"
+    # the same FMU without its pre-generated networks: the instance generates the network
+    bare = tmp_path / "bare"
+    shutil.copytree(unzipdir, bare)
+    shutil.rmtree(bare / "resources" / "networks")
+    outputs = vrs(vr, P_NAMES + SIGMA_NAMES + ["strain_energy_density"])
+    results, seconds = [], []
+    for d in (unzipdir, str(bare)):
+        start = time.perf_counter()
+        fmu = slave(model_description, d, vr, "shipped", model="rve")
+        seconds.append(time.perf_counter() - start)
+        fmu.setReal(vrs(vr, F_NAMES), list(RVE_F.ravel()))
+        fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1.0)
+        results.append(np.array(fmu.getReal(outputs)))
+        fmu.terminate()
+        fmu.freeInstance()
+    assert results[0][8] > 0
+    assert np.array_equal(results[0].view(np.uint64), results[1].view(np.uint64))
+    print(f"\n[rve] instantiate+initialise 40 um: shipped network {seconds[0]:.3f} s, generated {seconds[1]:.3f} s")
