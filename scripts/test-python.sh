@@ -28,4 +28,5 @@ run_pytest() {
 }
 run_pytest tests/python/test_fmu_default_logger.py
 run_pytest tests/python/test_fmu_custom_logger.py
+HOMEOSTAT_BIN="$TARGET_DIR/release/homeostat" run_pytest tests/python/test_run_outputs.py
 exit "$status"
