@@ -33,7 +33,7 @@ use homeostat::fmi::model::{MaterialPoint, ModelParameters, NeoHookean};
 use homeostat::fmi::pack::{network_file_bytes, scene_entries, ShippedNetwork};
 use homeostat::fmi::variables::{model_description_xml, ParameterValues};
 use homeostat::host::{Fmu, Slave};
-use homeostat::material_point::{resolve_scene, RveMaterialPoint};
+use homeostat::material_point::{scene_for, RveMaterialPoint};
 use homeostat::network::Network;
 use homeostat::rve::RveGeometry;
 use homeostat::simulation::Simulation;
@@ -287,14 +287,7 @@ fn rve_slave(fmu: &Fmu, edge: f64) -> Slave {
 /// The simulation the material point builds for `p` (the same overrides of the scene), on the
 /// shipped network file.
 fn bare_simulation(p: &ModelParameters, network: &Path) -> Simulation {
-    let (mut scene, _) = resolve_scene(p).unwrap();
-    scene.rve.edge_length = p.edge_length;
-    scene.rve.concentration = p.concentration;
-    scene.rve.seed = p.seed;
-    scene.rve.elements_per_fiber = p.elements_per_fiber as usize;
-    scene.solver.time_step = p.internal_time_step;
-    scene.solver.residual_tolerance = p.residual_tolerance;
-    scene.solver.increment_tolerance = p.increment_tolerance;
+    let (scene, _) = scene_for(p).unwrap();
     let net = Network::read_json(network).unwrap();
     Simulation::new(scene, &RveGeometry::from_network(&net)).unwrap()
 }

@@ -63,6 +63,21 @@ pub fn resolve_scene(p: &ModelParameters) -> Result<(Scene, Option<std::path::Pa
 /// Magic and version of the saved state bytes.
 const STATE_MAGIC: &[u8; 8] = b"HSTRVE02";
 
+/// The scene a material point runs for the FMU parameters `p`: the scene `p.scene` names (see
+/// [`resolve_scene`]) with the RVE and solver settings of the FMU parameters; and the directory
+/// its relative paths resolve against.
+pub fn scene_for(p: &ModelParameters) -> Result<(Scene, Option<std::path::PathBuf>), ModelError> {
+    let (mut scene, base_dir) = resolve_scene(p)?;
+    scene.rve.edge_length = p.edge_length;
+    scene.rve.concentration = p.concentration;
+    scene.rve.seed = p.seed;
+    scene.rve.elements_per_fiber = p.elements_per_fiber as usize;
+    scene.solver.time_step = p.internal_time_step;
+    scene.solver.residual_tolerance = p.residual_tolerance;
+    scene.solver.increment_tolerance = p.increment_tolerance;
+    Ok((scene, base_dir))
+}
+
 /// The RVE material point: the simulation, and the outputs of the last step.
 pub struct RveMaterialPoint {
     sim: Simulation,
@@ -89,14 +104,7 @@ impl RveMaterialPoint {
                 return Err(invalid(name, format!("must be positive, got {v}")));
             }
         }
-        let (mut scene, base_dir) = resolve_scene(p)?;
-        scene.rve.edge_length = p.edge_length;
-        scene.rve.concentration = p.concentration;
-        scene.rve.seed = p.seed;
-        scene.rve.elements_per_fiber = p.elements_per_fiber as usize;
-        scene.solver.time_step = p.internal_time_step;
-        scene.solver.residual_tolerance = p.residual_tolerance;
-        scene.solver.increment_tolerance = p.increment_tolerance;
+        let (scene, base_dir) = scene_for(p)?;
         let network = match &p.network_file {
             Some(path) => {
                 let full = p.resolve_path("network_file", path)?;

@@ -226,6 +226,27 @@ pub struct NewtonSolver {
     increment: Vec<f64>,
 }
 
+/// The error of a path solve that stopped at `lambda_reached`.
+fn not_converged(
+    lambda_start: f64,
+    lambda_end: f64,
+    lambda_reached: f64,
+    last_step: f64,
+    last_residual: f64,
+    reason: String,
+    report: SolveReport,
+) -> NewtonError {
+    NewtonError::NotConverged {
+        lambda_start,
+        lambda_end,
+        lambda_reached,
+        last_step,
+        last_residual,
+        reason,
+        report: Box::new(report),
+    }
+}
+
 enum StepOutcome {
     Converged { residual_norm: f64, energy: f64 },
     Failed { residual_norm: f64, reason: String },
@@ -317,15 +338,8 @@ impl NewtonSolver {
                 StepOutcome::Converged { residual_norm, energy } => {
                     if let Err(e) = problem.end_step(state) {
                         *state = saved;
-                        return Err(NewtonError::NotConverged {
-                            lambda_start,
-                            lambda_end,
-                            lambda_reached: lambda,
-                            last_step: this_step,
-                            last_residual: residual_norm,
-                            reason: format!("end of step: {}", e.0),
-                            report: Box::new(report),
-                        });
+                        let reason = format!("end of step: {}", e.0);
+                        return Err(not_converged(lambda_start, lambda_end, lambda, this_step, residual_norm, reason, report));
                     }
                     report.steps += 1;
                     report.final_residual_norm = residual_norm;
@@ -349,15 +363,7 @@ impl NewtonSolver {
                     easy_successes = 0;
                     step = this_step * 0.5;
                     if step < min_step {
-                        return Err(NewtonError::NotConverged {
-                            lambda_start,
-                            lambda_end,
-                            lambda_reached: lambda,
-                            last_step: this_step,
-                            last_residual: residual_norm,
-                            reason,
-                            report: Box::new(report),
-                        });
+                        return Err(not_converged(lambda_start, lambda_end, lambda, this_step, residual_norm, reason, report));
                     }
                 }
             }
