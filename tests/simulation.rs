@@ -190,3 +190,28 @@ fn hard_cases_large_uniaxial_tension_and_compression_under_mixed_control_stay_fi
         assert!(s.solver.state.f.determinant() > 0.0);
     }
 }
+
+#[test]
+fn simulations_stepped_concurrently_from_several_threads_give_the_sequential_result_bit_for_bit() {
+    // Independent instances in one process (FMU instances, FE² material points) must not see each
+    // other: this failed when METIS's process-wide random state was shared by concurrent calls.
+    let run = |barrier: Option<&std::sync::Barrier>| {
+        let mut s = Simulation::new(scene(UNIAXIAL), &network()).unwrap();
+        if let Some(b) = barrier {
+            b.wait();
+        }
+        s.advance(2.0).unwrap();
+        state_bits(&s)
+    };
+    let sequential = run(None);
+    for _ in 0..5 {
+        let barrier = std::sync::Barrier::new(4);
+        let results: Vec<Vec<u64>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..4).map(|_| scope.spawn(|| run(Some(&barrier)))).collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        for r in results {
+            assert_eq!(r, sequential);
+        }
+    }
+}

@@ -113,6 +113,12 @@ pub(crate) fn metis_nodes(
     let mut options = vec![0 as idx_t; metis_sys::METIS_NOPTIONS as usize];
     let mut perm = vec![0 as idx_t; n];
     let mut iperm = vec![0 as idx_t; n];
+    // METIS keeps its random-number state in process-wide statics: two concurrent calls (two
+    // FMU instances, parallel tests) interleave their random streams and get different
+    // orderings, hence results that differ in the last bits. One call at a time keeps every
+    // ordering the seeded one.
+    static METIS_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = METIS_LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     // SAFETY: the arrays have the lengths METIS documents (xadj: n+1, adjncy: xadj[n],
     // options: METIS_NOPTIONS, perm/iperm: n) and live across the call.
     let status = unsafe {
