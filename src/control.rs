@@ -251,6 +251,7 @@ impl RveSolver {
         duration: f64,
         config: &MixedControlConfig,
     ) -> Result<LoadReport, ControlError> {
+        // Transactional: a failure anywhere restores the state and the effects of the call's start.
         self.transaction(|s| s.deform_mixed_inner(f_target, p_target, mask, steps, duration, config))
     }
 
@@ -267,7 +268,6 @@ impl RveSolver {
         let controlled: Vec<usize> = (0..9).filter(|&k| mask[k / 3][k % 3]).collect();
         let overdamped = !self.rve.is_quasi_static();
         let steps = steps.max(1);
-        let initial = self.state.clone();
         let p_initial = self.stress()?;
         let mut report = LoadReport::default();
         let mut f = self.state.f;
@@ -295,13 +295,7 @@ impl RveSolver {
                     // Start Newton from the last outer iterate (F changed only slightly).
                     self.rve.warm_start = Some(self.state.clone());
                 }
-                let (state, r) = match self.solve_from(&step_start, &f, dt, 1) {
-                    Ok(v) => v,
-                    Err(e) => {
-                        self.state = initial;
-                        return Err(e);
-                    }
-                };
+                let (state, r) = self.solve_from(&step_start, &f, dt, 1)?;
                 report.absorb(&r);
                 self.state = state;
                 let p = self.stress()?;
@@ -313,18 +307,11 @@ impl RveSolver {
                     report.mixed_iterations += it;
                     break;
                 }
-                let a = match self.tangent() {
-                    Ok(a) => a,
-                    Err(e) => {
-                        self.state = initial;
-                        return Err(e);
-                    }
-                };
+                let a = self.tangent()?;
                 let m = dirs.len();
                 let auu = DMatrix::from_fn(m, m, |i, j| eqs[i].iter().map(|&r| dirs[j].iter().map(|&c| a[(r, c)]).sum::<f64>()).sum::<f64>());
                 let rhs = DVector::from_iterator(m, eqs.iter().map(|e| -e.iter().map(|&k| comp(k)).sum::<f64>()));
                 let Some(df) = auu.lu().solve(&rhs) else {
-                    self.state = initial;
                     return Err(ControlError::MixedControl { iterations: it + 1, residual: last_residual });
                 };
                 for (d, dir) in dirs.iter().enumerate() {
@@ -333,12 +320,10 @@ impl RveSolver {
                     }
                 }
                 if check_deformation_gradient(&f).is_err() {
-                    self.state = initial;
                     return Err(ControlError::MixedControl { iterations: it + 1, residual: last_residual });
                 }
             }
             if !converged {
-                self.state = initial;
                 return Err(ControlError::MixedControl { iterations: config.max_iterations, residual: last_residual });
             }
         }

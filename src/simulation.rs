@@ -109,6 +109,15 @@ pub struct StepReport {
     pub mixed_iterations: u64,
 }
 
+impl StepReport {
+    fn absorb(&mut self, r: &StepReport) {
+        self.steps += r.steps;
+        self.newton_iterations += r.newton_iterations;
+        self.step_cuts += r.step_cuts;
+        self.mixed_iterations += r.mixed_iterations;
+    }
+}
+
 /// Everything a restart needs (see the module documentation).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Checkpoint {
@@ -358,11 +367,7 @@ impl Simulation {
         let end = (self.time() + h).min(self.stop_time());
         let mut total = StepReport::default();
         while self.time() < end * (1.0 - 1e-12) {
-            let r = self.step()?;
-            total.steps += r.steps;
-            total.newton_iterations += r.newton_iterations;
-            total.step_cuts += r.step_cuts;
-            total.mixed_iterations += r.mixed_iterations;
+            total.absorb(&self.step()?);
         }
         Ok(total)
     }
@@ -381,10 +386,7 @@ impl Simulation {
         let mut total = StepReport::default();
         for k in 1..=n {
             let t1 = if k == n { t0 + h } else { t0 + h * (k as f64 / n as f64) };
-            let r = self.step_to(&target, t1)?;
-            total.steps += r.steps;
-            total.newton_iterations += r.newton_iterations;
-            total.step_cuts += r.step_cuts;
+            total.absorb(&self.step_to(&target, t1)?);
         }
         Ok(total)
     }

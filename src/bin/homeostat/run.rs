@@ -9,6 +9,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{bail, Context};
+use homeostat::homogenize::cauchy_stress;
 use homeostat::network::Network;
 use homeostat::output::csv::CsvWriter;
 use homeostat::output::vtk::{write_rve_snapshot, PvdWriter};
@@ -43,12 +44,14 @@ const CHECKPOINT: &str = "checkpoint.json";
 const SERIES: &str = "series.csv";
 
 fn row(sim: &Simulation, newton: u64, cuts: u64, start: Instant) -> anyhow::Result<SeriesRow> {
+    let p = sim.stress()?;
+    let f = sim.solver.state.f;
     Ok(SeriesRow {
         step: sim.step,
         time: sim.time(),
-        f: sim.solver.state.f,
-        p: sim.stress()?,
-        sigma: sim.cauchy()?,
+        f,
+        p,
+        sigma: cauchy_stress(&p, &f),
         energy_density: sim.energy_density()?,
         newton_iterations: newton,
         step_cuts: cuts,
