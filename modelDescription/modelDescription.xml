@@ -200,78 +200,54 @@
       <Integer/>
     </ScalarVariable>
     <!-- index 43 -->
-    <ScalarVariable name="crosslinkers.bound" valueReference="712" description="Fiber-fiber crosslinkers currently bound" causality="output" variability="discrete">
-      <Integer/>
-    </ScalarVariable>
-    <!-- index 44 -->
-    <ScalarVariable name="crosslinkers.formed" valueReference="713" description="Crosslinkers formed during the last step" causality="output" variability="discrete">
-      <Integer/>
-    </ScalarVariable>
-    <!-- index 45 -->
-    <ScalarVariable name="crosslinkers.broken" valueReference="714" description="Crosslinkers broken during the last step" causality="output" variability="discrete">
-      <Integer/>
-    </ScalarVariable>
-    <!-- index 46 -->
-    <ScalarVariable name="cells.focal_adhesions" valueReference="715" description="Focal adhesions of all cells" causality="output" variability="discrete">
-      <Integer/>
-    </ScalarVariable>
-    <!-- index 47 -->
-    <ScalarVariable name="cells.integrin_clusters" valueReference="716" description="Integrin clusters (stress fibers) of all cells" causality="output" variability="discrete">
-      <Integer/>
-    </ScalarVariable>
-    <!-- index 48 -->
-    <ScalarVariable name="cells.bound_integrins" valueReference="717" description="Bound integrins of all cells" causality="output" variability="discrete">
-      <Integer/>
-    </ScalarVariable>
-    <!-- index 49 -->
     <ScalarVariable name="model" valueReference="1000" description="Material point model: rve (periodic collagen RVE, default) or neo-hookean (analytic test model, not collagen)" causality="parameter" variability="fixed" initial="exact">
       <String start="rve"/>
     </ScalarVariable>
-    <!-- index 50 -->
+    <!-- index 44 -->
     <ScalarVariable name="scene" valueReference="1001" description="Scene: preset name (resources/scenes/NAME.toml) or path to a scene file (relative to resources/)" causality="parameter" variability="fixed" initial="exact">
       <String start="default"/>
     </ScalarVariable>
-    <!-- index 51 -->
+    <!-- index 45 -->
     <ScalarVariable name="network_file" valueReference="1002" description="Network file to load instead of generating one (relative to resources/); empty: generate" causality="parameter" variability="fixed" initial="exact">
       <String start=""/>
     </ScalarVariable>
-    <!-- index 52 -->
+    <!-- index 46 -->
     <ScalarVariable name="edge_length" valueReference="600" description="Edge length of the cubic RVE" causality="parameter" variability="fixed" initial="exact">
       <Real unit="um" start="100"/>
     </ScalarVariable>
-    <!-- index 53 -->
+    <!-- index 47 -->
     <ScalarVariable name="concentration" valueReference="601" description="Collagen concentration (paper Eq. 1)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="mg/ml" start="1.5"/>
     </ScalarVariable>
-    <!-- index 54 -->
+    <!-- index 48 -->
     <ScalarVariable name="internal_time_step" valueReference="602" description="Internal time step of the RVE" causality="parameter" variability="fixed" initial="exact">
       <Real unit="s" start="0.5"/>
     </ScalarVariable>
-    <!-- index 55 -->
+    <!-- index 49 -->
     <ScalarVariable name="residual_tolerance" valueReference="603" description="Newton tolerance on the residual force (absolute)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="pN" start="1e-8"/>
     </ScalarVariable>
-    <!-- index 56 -->
+    <!-- index 50 -->
     <ScalarVariable name="increment_tolerance" valueReference="604" description="Newton tolerance on the displacement increment (absolute)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="um" start="1e-10"/>
     </ScalarVariable>
-    <!-- index 57 -->
+    <!-- index 51 -->
     <ScalarVariable name="neo_hookean.mu" valueReference="605" description="Shear modulus of the neo-Hookean test model" causality="parameter" variability="fixed" initial="exact">
       <Real unit="Pa" start="1000"/>
     </ScalarVariable>
-    <!-- index 58 -->
+    <!-- index 52 -->
     <ScalarVariable name="neo_hookean.lambda" valueReference="606" description="Lame constant lambda of the neo-Hookean test model" causality="parameter" variability="fixed" initial="exact">
       <Real unit="Pa" start="2000"/>
     </ScalarVariable>
-    <!-- index 59 -->
+    <!-- index 53 -->
     <ScalarVariable name="seed" valueReference="800" description="Seed of the random streams (network generation, stochastic effects)" causality="parameter" variability="fixed" initial="exact">
       <Integer start="1"/>
     </ScalarVariable>
-    <!-- index 60 -->
+    <!-- index 54 -->
     <ScalarVariable name="elements_per_fiber" valueReference="801" description="Beam elements per fiber (3-node Simo-Reissner elements)" causality="parameter" variability="fixed" initial="exact">
       <Integer start="1"/>
     </ScalarVariable>
-    <!-- index 61 -->
+    <!-- index 55 -->
     <ScalarVariable name="strain_input" valueReference="900" description="Inputs are the Green-Lagrange strain E[i,j] instead of F[i,j]" causality="parameter" variability="fixed" initial="exact">
       <Boolean start="false"/>
     </ScalarVariable>
@@ -302,44 +278,32 @@
       <Unknown index="40" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
       <Unknown index="41" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
       <Unknown index="42" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
-      <Unknown index="43" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
-      <Unknown index="44" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
-      <Unknown index="45" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
-      <Unknown index="46" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
-      <Unknown index="47" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
-      <Unknown index="48" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
     </Outputs>
     <InitialUnknowns>
-      <Unknown index="19" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="20" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="21" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="22" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="23" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="24" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="25" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="26" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="27" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="28" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="29" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="30" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="31" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="32" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="33" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="34" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="35" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="36" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="37" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="38" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="39" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="40" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="41" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="42" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="43" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="44" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="45" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="46" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="47" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
-      <Unknown index="48" dependencies="49 50 51 52 53 54 55 56 57 58 59 60 61"/>
+      <Unknown index="19" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="20" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="21" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="22" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="23" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="24" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="25" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="26" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="27" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="28" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="29" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="30" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="31" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="32" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="33" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="34" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="35" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="36" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="37" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="38" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="39" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="40" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="41" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
+      <Unknown index="42" dependencies="43 44 45 46 47 48 49 50 51 52 53 54 55"/>
     </InitialUnknowns>
   </ModelStructure>
 </fmiModelDescription>

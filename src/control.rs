@@ -111,12 +111,31 @@ impl RveSolver {
     fn transaction<T>(&mut self, op: impl FnOnce(&mut Self) -> Result<T, ControlError>) -> Result<T, ControlError> {
         let state = self.state.clone();
         let effects: Vec<Box<dyn Effect>> = self.rve.effects.clone();
+        let chain = self.rve.chain.clone();
         let result = op(self);
         if result.is_err() {
             self.state = state;
             self.rve.effects = effects;
+            self.rve.chain = chain;
         }
         result
+    }
+
+    /// Starts a tangent chain at the current state: the loading calls that follow
+    /// ([`Self::advance`], [`Self::deform_to`]) towards one target F_T carry dP/dF_T through
+    /// every converged step, at the cost of one tangent per step, until
+    /// [`Self::end_tangent_chain`]. Mixed control ends a chain (its outer iterations re-solve
+    /// steps).
+    pub fn begin_tangent_chain(&mut self) -> Result<(), ControlError> {
+        self.newton.prepare(&self.rve)?;
+        self.rve.begin_chain();
+        Ok(())
+    }
+
+    /// Ends the tangent chain: dP/dF_T of the whole chain at the current state (Pa, row-major
+    /// (iJ, kL)), or None if no step completed since it began.
+    pub fn end_tangent_chain(&mut self) -> Option<SMatrix<f64, 9, 9>> {
+        self.rve.take_chain().filter(|c| c.steps > 0).map(|c| c.chain.tangent)
     }
 
     fn solve_from(&mut self, start: &RveState, f_end: &Matrix3<f64>, duration: f64, pieces: usize) -> Result<(RveState, SolveReport), ControlError> {
@@ -144,6 +163,8 @@ impl RveSolver {
     /// 1 + 10 + 100 s, and the static problem is solved from there. The result is a static
     /// equilibrium at the target F (on the branch the dynamics selects).
     fn pseudo_transient(&mut self, f_end: &Matrix3<f64>, report: &mut LoadReport) -> Result<RveState, ControlError> {
+        // Relaxation paths are no part of the loading: a chain through them would be meaningless.
+        self.rve.chain = None;
         let Some(partial) = self.partial.take() else {
             return Err(RveError::Invalid("no partial state to continue from".into()).into());
         };
@@ -265,6 +286,7 @@ impl RveSolver {
         config: &MixedControlConfig,
     ) -> Result<LoadReport, ControlError> {
         check_deformation_gradient(f_target)?;
+        self.rve.chain = None;
         let controlled: Vec<usize> = (0..9).filter(|&k| mask[k / 3][k % 3]).collect();
         let overdamped = !self.rve.is_quasi_static();
         let steps = steps.max(1);

@@ -8,6 +8,11 @@
 //! acts on the motion relative to the affine background, see `Effect::add_f_coupling`), so
 //! every block comes from the element tangents of the elements that cross the periodic faces,
 //! the effects' couplings, and one factorisation of K with 9 solves.
+//!
+//! Over several time steps towards one prescribed F_T (an FMI communication step) the states the
+//! later steps start from depend on F_T too when an effect remembers the step start (the drag):
+//! [`TangentChain`] carries du/dF_T from step to step, K_k du_k = −(G·dF_k/dF_T + ∂r_k/∂s_{k−1}
+//! · ds_{k−1}/dF_T), so that dP/dF_T is the derivative of the whole interval.
 
 use nalgebra::{Matrix3, SMatrix};
 
@@ -38,6 +43,21 @@ impl Rve {
         state: &RveState,
         solver: &mut LinearSolver,
     ) -> Result<SMatrix<f64, 9, 9>, ProblemError> {
+        Ok(self.chained_tangent(state, solver, &SMatrix::identity(), None)?.tangent)
+    }
+
+    /// The tangent chained through the steps since a [`TangentChain`] began: with
+    /// F_T the F a host prescribes for the whole interval, the state's own F depending on it
+    /// through `df` = dF/dF_T (the identity at the interval's end, 0 before), and `start` the
+    /// sensitivity of the converged state this step began from, returns dP/dF_T and du/dF_T
+    /// at `state` (the step's equations differentiated: K du + G·df + ∂r/∂sₙ·δsₙ = 0).
+    pub(crate) fn chained_tangent(
+        &mut self,
+        state: &RveState,
+        solver: &mut LinearSolver,
+        df: &SMatrix<f64, 9, 9>,
+        start: Option<&TangentChain>,
+    ) -> Result<TangentChain, ProblemError> {
         let n = self.pattern.num_dofs();
         let mut residual = vec![0.0; n];
         let mut values = vec![0.0; self.pattern.nnz()];
@@ -92,6 +112,31 @@ impl Rve {
         for e in &self.effects {
             e.add_f_coupling(self, state, &mut g);
         }
+        // F enters as F(F_T): the columns become G·dF/dF_T, D becomes D·dF/dF_T.
+        if *df != SMatrix::<f64, 9, 9>::identity() {
+            let mut gt = vec![0.0; 9 * n];
+            for c in 0..9 {
+                for m in 0..9 {
+                    let w = df[(m, c)];
+                    if w != 0.0 {
+                        let (src, dst) = (&g[m * n..(m + 1) * n], &mut gt[c * n..(c + 1) * n]);
+                        dst.iter_mut().zip(src).for_each(|(d, s)| *d += w * s);
+                    }
+                }
+            }
+            g = gt;
+            d *= df;
+        }
+        if let Some(start) = start {
+            for c in 0..9 {
+                let dfc = Matrix3::from_fn(|i, j| start.df[(voigt9(i, j), c)]);
+                let du = &start.du[c * n..(c + 1) * n];
+                let col = &mut g[c * n..(c + 1) * n];
+                for e in &self.effects {
+                    e.add_start_coupling(self, state, du, &dfc, col);
+                }
+            }
+        }
         if self.is_quasi_static() {
             for col in 0..9 {
                 g[col * n..col * n + 3].fill(0.0);
@@ -137,7 +182,31 @@ impl Rve {
                 }
             }
         }
-        Ok((d - hy) / self.volume())
+        let tangent = (d - hy) / self.volume();
+        g.iter_mut().for_each(|y| *y = -*y);
+        Ok(TangentChain { du: g, df: *df, tangent })
+    }
+}
+
+/// How the current converged state depends on F_T, the deformation gradient a host
+/// prescribes for an interval of several time steps (an FMI communication step): the chain
+/// rule through the steps makes dP/dF_T the derivative of the whole interval, where the
+/// tangent of its last step alone misses how the earlier steps' states depend on F_T (they do
+/// when an effect, such as the drag, remembers each step's start).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TangentChain {
+    /// du/dF_T: nine columns (`voigt9` order) of `num_dofs` values (µm, rad per unit F).
+    pub du: Vec<f64>,
+    /// dF/dF_T of the state's own F (9×9, `voigt9` order).
+    pub df: SMatrix<f64, 9, 9>,
+    /// dP/dF_T at the state (Pa), row-major (iJ, kL).
+    pub tangent: SMatrix<f64, 9, 9>,
+}
+
+impl TangentChain {
+    /// The start of an interval: the current state does not depend on the F to come.
+    pub fn start(num_dofs: usize) -> Self {
+        Self { du: vec![0.0; 9 * num_dofs], df: SMatrix::zeros(), tangent: SMatrix::zeros() }
     }
 }
 

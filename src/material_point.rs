@@ -15,7 +15,8 @@
 //! of MODEL.md §4), the following ones hold F. Internal steps are at most `internal_time_step`
 //! long; each one is transactional, so an incomplete communication step reports the last
 //! converged internal time. The tangent reported is the consistent algorithmic tangent dP/dF of
-//! the last internal step (effects included), computed at its converged state.
+//! the communication step (effects included): chained through its internal steps, see
+//! [`Simulation::tangent`].
 
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
@@ -131,6 +132,8 @@ impl RveMaterialPoint {
 
     /// Wraps a simulation (its current state becomes the initial state).
     pub fn new(mut sim: Simulation) -> Result<Self, ModelError> {
+        // The host's Newton iteration needs the derivative of the whole communication step.
+        sim.chain_interval_tangents(true);
         let bad = |e: SimulationError| ModelError::InvalidState(e.to_string());
         let stress = sim.stress().map_err(bad)?;
         let energy = sim.energy_density().map_err(bad)?;
@@ -150,7 +153,7 @@ impl RveMaterialPoint {
     fn refresh_outputs(&mut self) -> Result<(), String> {
         self.stress = self.sim.stress().map_err(|e| e.to_string())?;
         self.energy = self.sim.energy_density().map_err(|e| e.to_string())?;
-        self.tangent = self.sim.solver.tangent().map_err(|e| e.to_string())?;
+        self.tangent = self.sim.tangent().map_err(|e| e.to_string())?;
         Ok(())
     }
 }

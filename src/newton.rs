@@ -32,9 +32,10 @@ pub trait NonlinearProblem {
     /// values at λ₁ and, optionally, a predictor.
     fn begin_step(&mut self, state: &mut Self::State, lambda0: f64, lambda1: f64);
 
-    /// Called once a step has converged (history updates, stochastic events); an error fails
-    /// the solve with the state at the end of the previous step.
-    fn end_step(&mut self, _state: &mut Self::State) -> Result<(), ProblemError> {
+    /// Called once a step has converged (history updates, stochastic events, sensitivities,
+    /// with the solver's linear solver for any factorisation they need); an error fails the
+    /// solve with the state at the end of the previous step.
+    fn end_step(&mut self, _state: &mut Self::State, _linear: &mut LinearSolver) -> Result<(), ProblemError> {
         Ok(())
     }
 
@@ -336,7 +337,7 @@ impl NewtonSolver {
             let iterations_before = report.iterations;
             match self.solve_step(problem, state, lambda, target, &mut report) {
                 StepOutcome::Converged { residual_norm, energy } => {
-                    if let Err(e) = problem.end_step(state) {
+                    if let Err(e) = problem.end_step(state, &mut self.linear) {
                         *state = saved;
                         let reason = format!("end of step: {}", e.0);
                         return Err(not_converged(lambda_start, lambda_end, lambda, this_step, residual_norm, reason, report));

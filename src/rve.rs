@@ -14,11 +14,13 @@
 //! background ([`crate::effects::drag`], MODEL.md §4) it is overdamped:
 //! C·(w − w_n)/Δt + r_int = 0, backward Euler, no node held.
 
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 
 use crate::assembly::{self, BlockPattern, LocalContribution, DOFS_PER_NODE};
 use crate::beam::{BeamElement, BeamError, BeamSection, ElementOutput, Interpolation};
 use crate::effects::Effect;
+use crate::homogenize::{voigt9, TangentChain};
+use crate::linear_solver::LinearSolver;
 use crate::newton::{NonlinearProblem, ProblemError};
 use crate::rotation;
 use crate::structure::{beam_contribution, element_order, BeamState};
@@ -167,6 +169,17 @@ pub(crate) struct StepStart {
     pub(crate) dt: f64,
     /// An effect's failure at the start of the step, reported by the first evaluation.
     pub(crate) effect_error: Option<ProblemError>,
+    /// Path parameter at the end of the step.
+    pub(crate) lambda: f64,
+}
+
+/// A [`TangentChain`] carried through the steps of a path, with dF/dF_T of the path's start.
+#[derive(Clone, Debug)]
+pub(crate) struct PathChain {
+    pub(crate) chain: TangentChain,
+    /// Steps the chain went through.
+    pub(crate) steps: usize,
+    path_start_df: SMatrix<f64, 9, 9>,
 }
 
 /// The periodic RVE as a nonlinear problem: path parameter λ ∈ [0, 1] runs the deformation
@@ -195,6 +208,8 @@ pub struct Rve {
     /// A first iterate for the next single-step solve (mixed control re-solving the same time
     /// step with an updated F): used once, instead of the affine predictor from the step start.
     pub(crate) warm_start: Option<RveState>,
+    /// When set, every converged step carries the tangent chain on (see [`Rve::begin_chain`]).
+    pub(crate) chain: Option<PathChain>,
 }
 
 impl Rve {
@@ -270,6 +285,7 @@ impl Rve {
             duration: 0.0,
             step: StepStart::default(),
             warm_start: None,
+            chain: None,
         })
     }
 
@@ -330,25 +346,55 @@ impl Rve {
         self.f_start = f_start;
         self.f_end = f_end;
         self.duration = duration;
+        if let Some(c) = &mut self.chain {
+            c.path_start_df = c.chain.df;
+        }
         Ok(())
+    }
+
+    /// Starts a tangent chain at the current converged state: from here on every converged
+    /// step updates dP/dF_T and du/dF_T, F_T being the `f_end` of the paths that follow (one
+    /// or several, each starting where the last ended). Costs one tangent (a factorisation and
+    /// nine solves) per step; `Rve::take_chain` ends it.
+    pub fn begin_chain(&mut self) {
+        self.chain = Some(PathChain { chain: TangentChain::start(self.pattern.num_dofs()), steps: 0, path_start_df: SMatrix::zeros() });
+    }
+
+    /// Ends the tangent chain and returns it (None if none was started).
+    pub(crate) fn take_chain(&mut self) -> Option<PathChain> {
+        self.chain.take()
+    }
+
+    /// dF(λ)/dF_T along the current path, where F(λ) = [`Self::f_at`] with the path's start
+    /// depending on F_T through `start_df` and its end being F_T: exact at λ = 1 (the identity);
+    /// inside a path (a cut step), central differences of the smooth polar interpolation
+    /// (relative error ~1e-10).
+    fn path_df(&self, lambda: f64, start_df: &SMatrix<f64, 9, 9>) -> SMatrix<f64, 9, 9> {
+        if lambda == 1.0 {
+            return SMatrix::identity();
+        }
+        let eps = 1e-5;
+        let mut j = SMatrix::<f64, 9, 9>::zeros();
+        for c in 0..9 {
+            let d0 = Matrix3::from_fn(|i, k| start_df[(voigt9(i, k), c)]);
+            let d1 = Matrix3::from_fn(|i, k| if voigt9(i, k) == c { 1.0 } else { 0.0 });
+            let plus = path_f(&(self.f_start + d0 * eps), &(self.f_end + d1 * eps), lambda);
+            let minus = path_f(&(self.f_start - d0 * eps), &(self.f_end - d1 * eps), lambda);
+            let col = (plus - minus) / (2.0 * eps);
+            for i in 0..3 {
+                for k in 0..3 {
+                    j[(voigt9(i, k), c)] = col[(i, k)];
+                }
+            }
+        }
+        j
     }
 
     /// F along the path: rotation interpolated along the geodesic, stretch linearly
     /// (F = R·U, polar decomposition), so det F > 0 all the way even for large rotations,
     /// where the straight line between F₀ and F₁ may pass through singular F.
     pub fn f_at(&self, lambda: f64) -> Matrix3<f64> {
-        if lambda == 0.0 {
-            return self.f_start;
-        }
-        if lambda == 1.0 {
-            return self.f_end;
-        }
-        let (r0, u0) = polar_decomposition(&self.f_start);
-        let (r1, u1) = polar_decomposition(&self.f_end);
-        // Robust to R slightly off orthogonal (round-off of the SVD).
-        let rel = UnitQuaternion::from_matrix(&(r1 * r0.transpose()));
-        let r = rotation::exp_map(&(rotation::log_map(&rel) * lambda)).to_rotation_matrix().into_inner() * r0;
-        r * (u0 * (1.0 - lambda) + u1 * lambda)
+        path_f(&self.f_start, &self.f_end, lambda)
     }
 
     fn image_offset(&self, f: &Matrix3<f64>, s: &[i32; 3]) -> Vector3<f64> {
@@ -451,6 +497,7 @@ impl NonlinearProblem for Rve {
         self.step.dt = (lambda1 - lambda0) * self.duration;
         self.step.f = f1;
         self.step.effect_error = None;
+        self.step.lambda = lambda1;
         // Effects see the converged state of the last step (before the predictor), so what
         // they freeze does not depend on the new F and the step's tangent stays exact.
         let mut effects = std::mem::take(&mut self.effects);
@@ -484,7 +531,23 @@ impl NonlinearProblem for Rve {
         state.f = f1;
     }
 
-    fn end_step(&mut self, state: &mut RveState) -> Result<(), ProblemError> {
+    fn end_step(&mut self, state: &mut RveState, linear: &mut LinearSolver) -> Result<(), ProblemError> {
+        // The chain first: it needs the effects' data of the step just converged.
+        if let Some(mut c) = self.chain.take() {
+            let df = self.path_df(self.step.lambda, &c.path_start_df);
+            let result = self.chained_tangent(state, linear, &df, Some(&c.chain));
+            match result {
+                Ok(next) => {
+                    c.chain = next;
+                    c.steps += 1;
+                    self.chain = Some(c);
+                }
+                Err(e) => {
+                    self.chain = Some(c);
+                    return Err(ProblemError(format!("tangent chain: {}", e.0)));
+                }
+            }
+        }
         let mut effects = std::mem::take(&mut self.effects);
         let mut result = Ok(());
         for e in effects.iter_mut() {
@@ -529,6 +592,23 @@ impl NonlinearProblem for Rve {
                 rotation::rotate_spatial(&state.nodes.triads[node], &Vector3::new(d[3], d[4], d[5]));
         }
     }
+}
+
+/// F at λ on the path from `f0` to `f1`: rotation along the geodesic, stretch linearly (see
+/// [`Rve::f_at`]).
+fn path_f(f0: &Matrix3<f64>, f1: &Matrix3<f64>, lambda: f64) -> Matrix3<f64> {
+    if lambda == 0.0 {
+        return *f0;
+    }
+    if lambda == 1.0 {
+        return *f1;
+    }
+    let (r0, u0) = polar_decomposition(f0);
+    let (r1, u1) = polar_decomposition(f1);
+    // Robust to R slightly off orthogonal (round-off of the SVD).
+    let rel = UnitQuaternion::from_matrix(&(r1 * r0.transpose()));
+    let r = rotation::exp_map(&(rotation::log_map(&rel) * lambda)).to_rotation_matrix().into_inner() * r0;
+    r * (u0 * (1.0 - lambda) + u1 * lambda)
 }
 
 /// A random periodic network for tests and benchmarks (not the paper's generator, see

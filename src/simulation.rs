@@ -12,7 +12,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use nalgebra::Matrix3;
+use nalgebra::{Matrix3, SMatrix};
 
 use crate::beam::{BeamSection, Interpolation};
 use crate::control::{ControlError, LoadReport, RveSolver, StressMask};
@@ -248,6 +248,10 @@ pub struct Simulation {
     /// Pipeline counters.
     pub counters: Counters,
     fingerprint: u64,
+    /// Whether [`Self::advance_under`] chains the tangent through its internal steps.
+    chain_tangent: bool,
+    /// dP/dF of the last host interval ([`Self::advance_under`]), valid until the state changes.
+    interval_tangent: Option<SMatrix<f64, 9, 9>>,
 }
 
 /// The network a scene asks for: read from its file, or generated (with `progress`).
@@ -322,7 +326,7 @@ impl Simulation {
             .map_err(|e| SimulationError::Invalid(format!("rve: {e}")))?;
         let fingerprint = fingerprint(&rve);
         let solver = RveSolver::new(rve, newton_config(&scene));
-        Ok(Self { scene, solver, step: 0, counters: Counters::default(), fingerprint })
+        Ok(Self { scene, solver, step: 0, counters: Counters::default(), fingerprint, chain_tangent: false, interval_tangent: None })
     }
 
     /// Builds a scene read from `path` (network file paths relative to its directory).
@@ -383,16 +387,49 @@ impl Simulation {
         let n = (h / self.scene.solver.time_step - 1e-9).ceil().max(1.0) as u64;
         let t0 = self.time();
         let target = LoadTarget { f: *f, stress_mask: [[false; 3]; 3], p: Matrix3::zeros() };
-        let mut total = StepReport::default();
-        for k in 1..=n {
-            let t1 = if k == n { t0 + h } else { t0 + h * (k as f64 / n as f64) };
-            total.absorb(&self.step_to(&target, t1)?);
+        // With memory from step to step (drag), the tangent of the last internal step is not
+        // the derivative of the interval: chain it through all of them.
+        let chained = self.chain_tangent && !self.solver.rve.is_quasi_static();
+        if chained {
+            self.solver.begin_tangent_chain().map_err(|e| SimulationError::Output(e.to_string()))?;
         }
-        Ok(total)
+        let mut run = || -> Result<StepReport, SimulationError> {
+            let mut total = StepReport::default();
+            for k in 1..=n {
+                let t1 = if k == n { t0 + h } else { t0 + h * (k as f64 / n as f64) };
+                total.absorb(&self.step_to(&target, t1)?);
+            }
+            Ok(total)
+        };
+        let result = run();
+        // Steps restore the chain with the state when they fail, so it belongs to the state
+        // reached, whether the interval completed or not.
+        self.interval_tangent = if chained { self.solver.end_tangent_chain() } else { None };
+        result
+    }
+
+    /// Makes [`Self::advance_under`] carry the consistent tangent through its internal steps
+    /// (one tangent per internal step; the FMU's material point does), so that
+    /// [`Self::tangent`] is the derivative of the whole interval. Off by default.
+    pub fn chain_interval_tangents(&mut self, on: bool) {
+        self.chain_tangent = on;
+        self.interval_tangent = None;
+    }
+
+    /// Consistent tangent dP/dF (Pa, row-major (iJ, kL)) at the current state: after
+    /// [`Self::advance_under`] with [`Self::chain_interval_tangents`] on, the derivative of the
+    /// state reached with respect to the F it held (all its internal steps chained); otherwise
+    /// that of the last step, with its start state fixed.
+    pub fn tangent(&mut self) -> Result<SMatrix<f64, 9, 9>, SimulationError> {
+        match self.interval_tangent {
+            Some(a) => Ok(a),
+            None => self.solver.tangent().map_err(|e| SimulationError::Output(e.to_string())),
+        }
     }
 
     /// One internal step to time `t1` with the loading `target` at its end.
     fn step_to(&mut self, target: &LoadTarget, t1: f64) -> Result<StepReport, SimulationError> {
+        self.interval_tangent = None;
         let start = Instant::now();
         let t0 = self.time();
         let dt = t1 - t0;
@@ -492,6 +529,7 @@ impl Simulation {
         self.solver.state = c.state.clone();
         self.step = c.step;
         self.counters = c.counters.clone();
+        self.interval_tangent = None;
         Ok(())
     }
 }

@@ -1,5 +1,6 @@
 //! The RVE as the FMU's material point: rollback reproduces outputs bit for bit, the reported
-//! tangent is the derivative of the step map (rollback finite differences), and a network file
+//! tangent is the derivative of the step map (rollback finite differences) also over several
+//! internal steps and through step cuts, and a network file
 //! parameter builds the model through the FMU's factory.
 
 use nalgebra::{Matrix3, Vector3};
@@ -12,10 +13,45 @@ use homeostat::scene::Scene;
 use homeostat::simulation::Simulation;
 
 fn point() -> RveMaterialPoint {
+    point_with(WATER_VISCOSITY, 0.05, 25)
+}
+
+/// A small RVE in a fluid of `viscosity` (Pa·s), internal steps of `time_step` (s), Newton
+/// limited to `max_iterations` per step.
+fn point_with(viscosity: f64, time_step: f64, max_iterations: usize) -> RveMaterialPoint {
     let g = rve::random_geometry(20, Vector3::new(10.0, 10.0, 10.0), 3, 5);
-    let scene = format!("[effects.drag]\nviscosity = {WATER_VISCOSITY}\n[solver]\ntime_step = 0.05\nlinear_solver = \"lu\"\n");
+    let scene = format!(
+        "[effects.drag]\nviscosity = {viscosity}\n[solver]\ntime_step = {time_step}\nmax_iterations = {max_iterations}\nlinear_solver = \"lu\"\n"
+    );
     let scene = Scene::from_toml_str(&scene, "test.toml").unwrap();
     RveMaterialPoint::new(Simulation::new(scene, &g).unwrap()).unwrap()
+}
+
+/// max |A − FD| / max |A| of the reported tangent of the step (f2, t, h) from `saved` against
+/// central rollback finite differences of that step (the same numbers of internal steps and cuts
+/// in every perturbed step); also the step's (internal steps, cuts).
+fn tangent_error(m: &mut RveMaterialPoint, saved: &[u8], f2: &Matrix3<f64>, t: f64, h: f64) -> (f64, (u32, u32)) {
+    m.restore_state(saved).unwrap();
+    let info = m.do_step(f2, t, h).unwrap();
+    let a = m.tangent();
+    let eps = 1e-6;
+    let mut worst: f64 = 0.0;
+    for col in 0..9 {
+        let mut p = [Matrix3::zeros(); 2];
+        for (k, sign) in [1.0, -1.0].iter().enumerate() {
+            m.restore_state(saved).unwrap();
+            let mut fp = *f2;
+            fp[(col / 3, col % 3)] += sign * eps;
+            let i = m.do_step(&fp, t, h).unwrap();
+            assert_eq!((i.internal_steps, i.step_cuts), (info.internal_steps, info.step_cuts));
+            p[k] = m.stress_pk1();
+        }
+        let fd = (p[0] - p[1]) / (2.0 * eps);
+        for row in 0..9 {
+            worst = worst.max((fd[(row / 3, row % 3)] - a[(row, col)]).abs() / a.amax());
+        }
+    }
+    (worst, (info.internal_steps, info.step_cuts))
 }
 
 fn f1() -> Matrix3<f64> {
@@ -50,25 +86,36 @@ fn tangent_matches_rollback_finite_differences() {
     m.do_step(&f1(), 0.0, 0.1).unwrap();
     let saved = m.save_state();
     let f2 = Matrix3::new(1.03, 0.01, 0.0, 0.0, 0.99, 0.005, 0.01, 0.0, 1.02);
-    m.do_step(&f2, 0.1, 0.05).unwrap();
-    let a = m.tangent();
-    let h = 1e-6;
-    let mut worst: f64 = 0.0;
-    for col in 0..9 {
-        let mut p = [Matrix3::zeros(); 2];
-        for (k, sign) in [1.0, -1.0].iter().enumerate() {
-            m.restore_state(&saved).unwrap();
-            let mut fp = f2;
-            fp[(col / 3, col % 3)] += sign * h;
-            m.do_step(&fp, 0.1, 0.05).unwrap();
-            p[k] = m.stress_pk1();
-        }
-        let fd = (p[0] - p[1]) / (2.0 * h);
-        for row in 0..9 {
-            worst = worst.max((fd[(row / 3, row % 3)] - a[(row, col)]).abs() / a.amax());
-        }
-    }
+    let (worst, steps) = tangent_error(&mut m, &saved, &f2, 0.1, 0.05);
+    assert_eq!(steps, (1, 0));
     assert!(worst < 1e-4, "algorithmic tangent vs rollback finite differences: {worst:.3e}");
+}
+
+#[test]
+fn tangent_of_a_communication_step_of_several_internal_steps_is_its_derivative() {
+    // A viscous fluid makes each internal step remember its start: the last internal step's
+    // tangent alone is off by ~80 % of max |A| here; chained through the four it is exact.
+    let mut m = point_with(100.0 * WATER_VISCOSITY, 0.05, 25);
+    m.do_step(&f1(), 0.0, 0.2).unwrap();
+    let saved = m.save_state();
+    let f2 = Matrix3::new(1.03, 0.01, 0.0, 0.0, 0.99, 0.005, 0.01, 0.0, 1.02);
+    let (worst, steps) = tangent_error(&mut m, &saved, &f2, 0.2, 0.2);
+    assert_eq!(steps, (4, 0));
+    assert!(worst < 1e-5, "chained tangent vs rollback finite differences: {worst:.3e}");
+}
+
+#[test]
+fn tangent_stays_the_derivative_through_step_cuts() {
+    // Five Newton iterations per step and a 13 % jump in F force cuts: the cut steps run along
+    // the path of F between the held values, whose Jacobian enters the chain.
+    let mut m = point_with(100.0 * WATER_VISCOSITY, 0.05, 5);
+    m.do_step(&f1(), 0.0, 0.1).unwrap();
+    let saved = m.save_state();
+    let f2 = Matrix3::new(1.15, 0.01, 0.0, 0.0, 0.99, 0.005, 0.01, 0.0, 1.02);
+    let (worst, (internal, cuts)) = tangent_error(&mut m, &saved, &f2, 0.1, 0.1);
+    assert_eq!(internal, 2);
+    assert!(cuts > 0, "the step was meant to be cut");
+    assert!(worst < 1e-5, "chained tangent through {cuts} cuts vs rollback finite differences: {worst:.3e}");
 }
 
 #[test]

@@ -41,7 +41,7 @@ struct Args {
     /// Communication step, s [default: the FMU's DefaultExperiment or (stop - start)/100].
     #[arg(long)]
     step: Option<f64>,
-    /// Comma-separated outputs to print, e.g. 'P[1,1],sigma[2,2]' (commas inside brackets
+    /// Comma-separated outputs to print, e.g. `P[1,1],sigma[2,2]` (commas inside brackets
     /// belong to the name); repeatable [default: all outputs].
     #[arg(long)]
     output: Vec<String>,

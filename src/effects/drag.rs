@@ -66,6 +66,8 @@ pub struct Drag {
     /// Positions at the step start after the affine predictor (µm): x_n + ΔF·X.
     start_positions: Vec<Vector3<f64>>,
     start_triads: Vec<UnitQuaternion<f64>>,
+    /// Chord of each element at the step start (µm), from which the tensors were lumped.
+    start_chords: Vec<Vector3<f64>>,
     /// Lumped translational drag per node (pN·s/µm).
     translational: Vec<Matrix3<f64>>,
     /// Lumped rotational drag per node (pN·µm·s).
@@ -81,6 +83,7 @@ impl Clone for Drag {
             dt: self.dt,
             start_positions: self.start_positions.clone(),
             start_triads: self.start_triads.clone(),
+            start_chords: self.start_chords.clone(),
             translational: self.translational.clone(),
             rotational: self.rotational.clone(),
             steps: self.steps,
@@ -108,6 +111,7 @@ impl Drag {
             dt: 0.0,
             start_positions: Vec::new(),
             start_triads: Vec::new(),
+            start_chords: Vec::new(),
             translational: Vec::new(),
             rotational: Vec::new(),
             steps: 0,
@@ -120,26 +124,30 @@ impl Drag {
         Self::new(WATER_VISCOSITY).expect("positive viscosity")
     }
 
+    /// Friction coefficients per unit length (pN·s/µm²): along the axis, across it, and for
+    /// spin about it (pN·s).
+    fn coefficients(&self, rve: &Rve) -> (f64, f64, f64) {
+        let radius = 0.5 * rve.section_diameter();
+        let eta = self.viscosity;
+        (2.0 * PI * eta, 4.0 * PI * eta, 4.0 * PI * eta * radius * radius)
+    }
+
     /// Lumped drag tensors at `state` (fiber axes of that state): translational (pN·s/µm) and
-    /// rotational (pN·µm·s) per node.
-    fn tensors(&self, rve: &Rve, state: &RveState) -> (Vec<Matrix3<f64>>, Vec<Matrix3<f64>>) {
+    /// rotational (pN·µm·s) per node, and the element chords they were built from (µm).
+    fn tensors(&self, rve: &Rve, state: &RveState) -> (Vec<Matrix3<f64>>, Vec<Matrix3<f64>>, Vec<Vector3<f64>>) {
         let n = rve.num_nodes();
         let mut ct = vec![Matrix3::zeros(); n];
         let mut cr = vec![Matrix3::zeros(); n];
-        let radius = 0.5 * rve.section_diameter();
-        let eta = self.viscosity;
-        let (z_par, z_perp, z_rot) = (2.0 * PI * eta, 4.0 * PI * eta, 4.0 * PI * eta * radius * radius);
-        let interpolation = rve.discretisation.interpolation;
-        let weights: &[f64] = match interpolation {
-            Interpolation::Linear => &[0.5, 0.5],
-            Interpolation::Quadratic => &QUADRATIC_LUMPING,
-        };
+        let mut chords = Vec::with_capacity(rve.elements.len());
+        let (z_par, z_perp, z_rot) = self.coefficients(rve);
+        let weights = lumping_weights(rve.discretisation.interpolation);
+        let (first, last) = chord_ends(rve.discretisation.interpolation);
         for el in &rve.elements {
             let mut x = [Vector3::zeros(); 3];
             let mut r = [UnitQuaternion::identity(); 3];
             rve.gather(el, state, &mut x, &mut r);
-            let m = el.nodes.len();
-            let axis = element_axis(&x[..m], interpolation);
+            let axis = x[last] - x[first];
+            chords.push(axis);
             let t = axis.try_normalize(1e-300).unwrap_or_else(Vector3::x);
             let ttt = t * t.transpose();
             let trans = Matrix3::identity() * z_perp + ttt * (z_par - z_perp);
@@ -151,8 +159,40 @@ impl Drag {
                 cr[node] += rot * w;
             }
         }
-        (ct, cr)
+        (ct, cr, chords)
     }
+}
+
+/// Lumping weights in the element's node order.
+fn lumping_weights(interpolation: Interpolation) -> &'static [f64] {
+    match interpolation {
+        Interpolation::Linear => &[0.5, 0.5],
+        Interpolation::Quadratic => &QUADRATIC_LUMPING,
+    }
+}
+
+/// Positions in the element's node order of the fiber's first and last node: the chord runs
+/// from one to the other.
+fn chord_ends(interpolation: Interpolation) -> (usize, usize) {
+    match interpolation {
+        Interpolation::Linear => (0, 1),
+        Interpolation::Quadratic => match crate::structure::QUADRATIC_MIDDLE {
+            0 => (1, 2),
+            1 => (0, 2),
+            _ => (0, 1),
+        },
+    }
+}
+
+/// Variation of ℓ·(α I + β t tᵀ) = α ℓ I + β a aᵀ/ℓ (a the chord, ℓ = |a|, t = a/ℓ) along δa.
+fn lumped_variation(a: &Vector3<f64>, da: &Vector3<f64>, alpha: f64, beta: f64) -> Matrix3<f64> {
+    let len = a.norm();
+    if !(len > 0.0) {
+        return Matrix3::zeros();
+    }
+    let dlen = a.dot(da) / len;
+    let outer = da * a.transpose() + a * da.transpose();
+    Matrix3::identity() * (alpha * dlen) + (outer / len - a * a.transpose() * (dlen / (len * len))) * beta
 }
 
 /// Lumping weights of a quadratic element in the element's node order (Simpson's rule: 1/6 at
@@ -162,22 +202,6 @@ const QUADRATIC_LUMPING: [f64; 3] = {
     w[crate::structure::QUADRATIC_MIDDLE] = 4.0 / 6.0;
     w
 };
-
-/// Chord vector of an element from its first to its last node along the fiber.
-fn element_axis(x: &[Vector3<f64>], interpolation: Interpolation) -> Vector3<f64> {
-    match interpolation {
-        Interpolation::Linear => x[1] - x[0],
-        Interpolation::Quadratic => {
-            let mid = crate::structure::QUADRATIC_MIDDLE;
-            let (a, b) = match mid {
-                0 => (1, 2),
-                1 => (0, 2),
-                _ => (0, 1),
-            };
-            x[b] - x[a]
-        }
-    }
-}
 
 impl Effect for Drag {
     fn name(&self) -> &'static str {
@@ -190,9 +214,10 @@ impl Effect for Drag {
 
     fn begin_step(&mut self, rve: &Rve, state: &RveState, dt: f64) -> Result<(), ProblemError> {
         CALLS.fetch_add(1, Ordering::Relaxed);
-        let (ct, cr) = self.tensors(rve, state);
+        let (ct, cr, chords) = self.tensors(rve, state);
         self.translational = ct;
         self.rotational = cr;
+        self.start_chords = chords;
         self.dt = dt;
         self.steps += 1;
         // The start positions include the affine predictor: x − x_start is then the
@@ -262,6 +287,56 @@ impl Effect for Drag {
                     for i in 0..3 {
                         col[node * 6 + i] -= c[(i, k)] * xr[l];
                     }
+                }
+            }
+        }
+    }
+
+    fn add_start_coupling(
+        &self,
+        rve: &Rve,
+        state: &RveState,
+        du_start: &[f64],
+        df_start: &Matrix3<f64>,
+        out: &mut [f64],
+    ) {
+        // r = [C(sₙ)(x − xₛ) ; C_r(sₙ) θ]/Δt with xₛ = xₙ + (F − Fₙ)X and θ = log(R Rₙ⁻¹):
+        // δxₛ = δxₙ − δFₙ X, δθ = −J_r⁻¹(θ) δφₙ (Rₙ ← exp(δφₙ) Rₙ), and the tensors vary with
+        // the start chords, δa = δx_last − δx_first + δFₙ (L_last − L_first) across images.
+        if !(self.dt > 0.0) || self.translational.len() != rve.num_nodes() || self.start_chords.len() != rve.elements.len()
+        {
+            return;
+        }
+        CALLS.fetch_add(1, Ordering::Relaxed);
+        let inv_dt = 1.0 / self.dt;
+        let dof = |node: usize, off: usize| Vector3::new(du_start[node * 6 + off], du_start[node * 6 + off + 1], du_start[node * 6 + off + 2]);
+        let mut thetas = Vec::with_capacity(rve.num_nodes());
+        for node in 0..rve.num_nodes() {
+            let ds = dof(node, 0) - df_start * rve.reference_positions[node];
+            let theta = rotation::log_map(&(state.nodes.triads[node] * self.start_triads[node].inverse()));
+            let ft = -(self.translational[node] * ds) * inv_dt;
+            let fr = -(self.rotational[node] * rotation::dexp_right_inv(&theta) * dof(node, 3)) * inv_dt;
+            for d in 0..3 {
+                out[node * 6 + d] += ft[d];
+                out[node * 6 + 3 + d] += fr[d];
+            }
+            thetas.push(theta);
+        }
+        let (z_par, z_perp, z_rot) = self.coefficients(rve);
+        let weights = lumping_weights(rve.discretisation.interpolation);
+        let (first, last) = chord_ends(rve.discretisation.interpolation);
+        for (el, a) in rve.elements.iter().zip(&self.start_chords) {
+            let (nf, nl) = (el.nodes[first], el.nodes[last]);
+            let da = dof(nl, 0) - dof(nf, 0) + df_start * (rve.lattice(&el.shifts[last]) - rve.lattice(&el.shifts[first]));
+            let dtrans = lumped_variation(a, &da, z_perp, z_par - z_perp);
+            let drot = lumped_variation(a, &da, 0.0, z_rot);
+            for (k, &node) in el.nodes.iter().enumerate() {
+                let dx = state.nodes.positions[node] - self.start_positions[node];
+                let ft = dtrans * dx * (weights[k] * inv_dt);
+                let fr = drot * thetas[node] * (weights[k] * inv_dt);
+                for d in 0..3 {
+                    out[node * 6 + d] += ft[d];
+                    out[node * 6 + 3 + d] += fr[d];
                 }
             }
         }

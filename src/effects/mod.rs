@@ -12,13 +12,17 @@
 //! 2. [`Effect::assemble`] at every Newton iterate: forces into the residual and their
 //!    consistent tangent (6×6 blocks of the RVE's pattern);
 //! 3. [`Effect::add_f_coupling`] when the macroscopic tangent is formed: ∂r/∂F at fixed
-//!    unknowns, so dP/dF stays the consistent algorithmic tangent with the effect on;
+//!    unknowns, so dP/dF stays the consistent algorithmic tangent with the effect on, and
+//!    [`Effect::add_start_coupling`] (∂r/∂ of the step's start state) when that tangent is
+//!    chained over several time steps;
 //! 4. [`Effect::after_step`] with the converged state: stochastic events, rest-length updates.
 //!
 //! The effect's persistent state (what a checkpoint needs) goes through
 //! [`Effect::save_state`]/[`Effect::restore_state`]; its counters through [`Effect::counters`].
 
 pub mod drag;
+
+use nalgebra::Matrix3;
 
 use crate::newton::ProblemError;
 use crate::rve::{Rve, RveState};
@@ -58,6 +62,22 @@ pub trait Effect: Send + Sync + std::fmt::Debug {
     /// `num_dofs` holds ∂r/∂F_kl, pN per unit F), for the macroscopic tangent. Effects whose
     /// forces do not depend on F at fixed nodal unknowns add nothing.
     fn add_f_coupling(&self, _rve: &Rve, _state: &RveState, _g: &mut [f64]) {}
+
+    /// Adds ∂r/∂sₙ·δsₙ to `out` (pN, pN·µm per DOF): how the step's residual at `state`
+    /// depends on the converged state sₙ the step began from, for a variation δsₙ given as
+    /// nodal unknowns `du_start` (the RVE's DOF layout: µm, and rad as spatial spins) and the
+    /// variation `df_start` of its F. With it the consistent tangent chains over several time
+    /// steps (the derivative of a whole FMI communication step). Effects whose step does not
+    /// remember its start add nothing.
+    fn add_start_coupling(
+        &self,
+        _rve: &Rve,
+        _state: &RveState,
+        _du_start: &[f64],
+        _df_start: &Matrix3<f64>,
+        _out: &mut [f64],
+    ) {
+    }
 
     /// End of a converged time step (`state` is the new converged state).
     fn after_step(&mut self, _rve: &Rve, _state: &RveState) -> Result<(), ProblemError> {

@@ -998,8 +998,8 @@ impl Instance {
     }
 
     /// fmi2GetDirectionalDerivative in step mode: the consistent algorithmic tangent of the last
-    /// step (of the initial state before the first step). Unknowns: P[i,j] and sigma[i,j];
-    /// knowns: the active inputs (F[i,j], or E[i,j] if strain_input; the chain rule through
+    /// communication step (of the initial state before the first step). Unknowns: `P[i,j]` and
+    /// `sigma[i,j]`; knowns: the active inputs (`F[i,j]`, or `E[i,j]` if `strain_input`; the chain rule through
     /// U = √(2E + I) uses the symmetric part of the seed).
     pub fn directional_derivative(
         &mut self,
@@ -1138,7 +1138,7 @@ mod tests {
         }
         fn counters(&self) -> Vec<(String, f64)> {
             vec![
-                ("crosslinkers.bound".into(), 5.0),
+                ("drag.steps".into(), 5.0),
                 ("not.declared".into(), 1.0),
             ]
         }
@@ -1300,7 +1300,7 @@ mod tests {
         );
         assert_eq!(i.mode(), Mode::StepMode);
         let mut c = [0];
-        i.get_integer(&[vr("crosslinkers.bound")], &mut c);
+        i.get_integer(&[vr("drag.steps")], &mut c);
         assert_eq!(c[0], 5);
         // continue from the last successful time with a gentler input
         i.set_real(&[vr("F[1,1]")], &[1.5]);

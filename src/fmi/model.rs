@@ -80,8 +80,9 @@ pub trait MaterialPoint: Send {
     fn stress_cauchy(&self) -> Matrix3<f64>;
     /// Stored strain-energy density per reference volume, Pa (= pN·µm/µm³).
     fn energy_density(&self) -> f64;
-    /// dP/dF, the consistent algorithmic tangent of the last step (of the reference state before
-    /// any step), Pa, layout of [`Tangent`].
+    /// dP/dF, the consistent algorithmic tangent of the last communication step (the derivative
+    /// of its map F ↦ P with its start state fixed; of the reference state before any step), Pa,
+    /// layout of [`Tangent`].
     fn tangent(&self) -> Tangent;
     /// Effect counts (name, value) of the current state or the last step; names are those of
     /// [`EFFECT_COUNTERS`], unlisted names are not exposed by the FMU.
@@ -105,8 +106,9 @@ pub struct CounterSpec {
     pub description: &'static str,
 }
 
-/// Effect counts exposed as outputs. A model that does not run an effect reports nothing for it and
-/// the output reads 0.
+/// Effect counts exposed as outputs, for the effects Homeostat implements. A model that does not
+/// run an effect (a scene without it, the neo-Hookean model) reports nothing for it and the output
+/// reads 0.
 pub const EFFECT_COUNTERS: &[CounterSpec] = &[
     CounterSpec {
         name: "drag.steps",
@@ -115,30 +117,6 @@ pub const EFFECT_COUNTERS: &[CounterSpec] = &[
     CounterSpec {
         name: "drag.evaluations",
         description: "Residual evaluations of the viscous background since instantiation",
-    },
-    CounterSpec {
-        name: "crosslinkers.bound",
-        description: "Fiber-fiber crosslinkers currently bound",
-    },
-    CounterSpec {
-        name: "crosslinkers.formed",
-        description: "Crosslinkers formed during the last step",
-    },
-    CounterSpec {
-        name: "crosslinkers.broken",
-        description: "Crosslinkers broken during the last step",
-    },
-    CounterSpec {
-        name: "cells.focal_adhesions",
-        description: "Focal adhesions of all cells",
-    },
-    CounterSpec {
-        name: "cells.integrin_clusters",
-        description: "Integrin clusters (stress fibers) of all cells",
-    },
-    CounterSpec {
-        name: "cells.bound_integrins",
-        description: "Bound integrins of all cells",
     },
 ];
 

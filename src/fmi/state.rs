@@ -422,7 +422,7 @@ mod tests {
         inputs[17] = -0.25;
         let mut outputs = Outputs::empty();
         outputs.p[(0, 1)] = 3.5;
-        outputs.counters[2] = 7.0;
+        outputs.counters[1] = 7.0;
         FmuState {
             mode: Mode::StepMode,
             time: 0.3,

@@ -1,7 +1,7 @@
 //! A safe wrapper around one instance of a loaded FMU, with the host side of the logger.
 //!
 //! The FMI logger is a C-variadic function, which stable Rust cannot define; the tiny C shim
-//! `csrc/logger.c` formats the message with vsnprintf and forwards it to [`log_sink`], which stores
+//! `csrc/logger.c` formats the message with vsnprintf and forwards it to `log_sink`, which stores
 //! it in the slave's own buffer (the componentEnvironment points to it, so there is no global
 //! state and several slaves can log concurrently).
 

@@ -193,9 +193,14 @@ def _dominant_relative_error(a, fd):
 
 
 @pytest.mark.rve_switch
-def test_directional_derivative_matches_rollback_finite_differences(model_description, unzipdir, vr, model):
+@pytest.mark.parametrize("internal_steps", [1, 2, 4])
+def test_directional_derivative_matches_rollback_finite_differences(model_description, unzipdir, vr, model, internal_steps):
     f1, h = case(model)
-    fmu = slave(model_description, unzipdir, vr, "tangent", model=model)
+    if model != "rve" and internal_steps > 1:
+        pytest.skip("the neo-Hookean model has no internal steps")
+    # 2 internal steps: the FMU's default internal_time_step (0.5 s) under 1 s communication steps
+    extra = {"internal_time_step": h / internal_steps} if model == "rve" else {}
+    fmu = slave(model_description, unzipdir, vr, "tangent", model=model, **extra)
     fv, pv, sv = vrs(vr, F_NAMES), vrs(vr, P_NAMES), vrs(vr, SIGMA_NAMES)
     t = 0.0
     if model == "rve":
@@ -213,9 +218,9 @@ def test_directional_derivative_matches_rollback_finite_differences(model_descri
     fmu.setFMUstate(state)
     fmu.setReal(fv, base)
     fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-    # the reported tangent is that of the last internal step: with one uncut internal step it is
-    # the derivative of the whole communication step, which the finite differences measure
-    assert fmu.getInteger(vrs(vr, ["internal_steps", "step_cuts"])) == [1, 0]
+    # the reported tangent is the derivative of the whole communication step (its internal steps
+    # chained), which the finite differences measure
+    assert fmu.getInteger(vrs(vr, ["internal_steps", "step_cuts"])) == [internal_steps if model == "rve" else 1, 0]
     a_p = np.array([fmu.getDirectionalDerivative(pv, [fv[k]], [1.0]) for k in range(9)]).T
     a_s = np.array([fmu.getDirectionalDerivative(sv, [fv[k]], [1.0]) for k in range(9)]).T
     # a seed vector is the sum of its columns
@@ -225,7 +230,7 @@ def test_directional_derivative_matches_rollback_finite_differences(model_descri
         err_p, err_p_all = _dominant_relative_error(a_p, fd_p)
         err_s, err_s_all = _dominant_relative_error(a_s, fd_s)
         print(
-            f"\n[rve] dP/dF max |A| = {np.max(np.abs(a_p)):.4g} Pa; relative error vs rollback FD (eps {eps}): "
+            f"\n[rve, {internal_steps} internal steps] dP/dF max |A| = {np.max(np.abs(a_p)):.4g} Pa; relative error vs rollback FD (eps {eps}): "
             f"dominant entries P {err_p:.2e}, sigma {err_s:.2e}; all entries / max|A|: P {err_p_all:.2e}, sigma {err_s_all:.2e}"
         )
         assert err_p < 1e-3 and err_s < 1e-3
