@@ -997,8 +997,10 @@ impl Instance {
         self.reject(msg)
     }
 
-    /// fmi2GetDirectionalDerivative in step mode: the consistent algorithmic tangent of the last
-    /// communication step (of the initial state before the first step). Unknowns: `P[i,j]` and
+    /// fmi2GetDirectionalDerivative wherever outputs can be read (initialization mode, where it
+    /// builds the model like fmi2GetReal of an output; step mode; terminated; error): the
+    /// consistent algorithmic tangent of the last communication step (of the initial state
+    /// before the first step). Unknowns: `P[i,j]` and
     /// `sigma[i,j]`; knowns: the active inputs (`F[i,j]`, or `E[i,j]` if `strain_input`; the chain rule through
     /// U = √(2E + I) uses the symmetric part of the seed).
     pub fn directional_derivative(
@@ -1009,7 +1011,7 @@ impl Instance {
         dv_unknown: &mut [f64],
     ) -> Status {
         const F: &str = "fmi2GetDirectionalDerivative";
-        if let Err(s) = self.check_mode(F, &[Mode::StepMode]) {
+        if let Err(s) = self.check_mode(F, MODES_GET) {
             return s;
         }
         let strain = self.parameters.strain_input();
@@ -1047,6 +1049,11 @@ impl Instance {
                         v.name
                     ))
                 }
+            }
+        }
+        if self.mode == Mode::InitializationMode {
+            if let Err(msg) = self.ensure_model() {
+                return self.enter_error(format!("{F}: {msg}"));
             }
         }
         let Some(model) = self.model.as_ref() else {
@@ -1213,6 +1220,35 @@ mod tests {
         assert!(log.lock().unwrap().iter().any(|(_, _, m)| m.contains("network_file")), "{:?}", log.lock().unwrap());
         assert_eq!(i.reset(), Status::Ok);
         assert_eq!(i.mode(), Mode::Instantiated);
+    }
+
+    #[test]
+    fn directional_derivative_is_available_wherever_outputs_are() {
+        // Neo-Hookean at F = I: A_iJkL = λ δ_iJ δ_kL + μ (δ_ik δ_JL + δ_iL δ_Jk).
+        let (mu, lambda) = (2.0, 3.0);
+        let log: Log = Default::default();
+        let mut i = Instance::instantiate(&args(GUID), sink(&log), resolver).unwrap();
+        i.set_string(&[vr("model")], &["neo-hookean".into()]);
+        i.set_real(&[vr("neo_hookean.mu"), vr("neo_hookean.lambda")], &[mu, lambda]);
+        let (unknowns, knowns) = ([vr("P[1,1]"), vr("P[2,2]"), vr("P[1,2]"), vr("P[2,1]")], [vr("F[1,1]"), vr("F[1,2]")]);
+        let mut d = [0.0; 4];
+        assert_eq!(i.directional_derivative(&unknowns, &knowns[..1], &[1.0], &mut d), Status::Error, "no model yet");
+        assert_eq!(i.enter_initialization_mode(), Status::Ok);
+        let expected = |d: &[f64; 4], seed: usize| match seed {
+            0 => [lambda + 2.0 * mu, lambda, 0.0, 0.0] == *d,
+            _ => [0.0, 0.0, mu, mu] == *d,
+        };
+        for mode in ["initialization", "step", "terminated"] {
+            for seed in 0..2 {
+                assert_eq!(i.directional_derivative(&unknowns, &knowns[seed..seed + 1], &[1.0], &mut d), Status::Ok, "{mode}");
+                assert!(expected(&d, seed), "{mode}, seed {seed}: {d:?}");
+            }
+            match mode {
+                "initialization" => assert_eq!(i.exit_initialization_mode(), Status::Ok),
+                "step" => assert_eq!(i.terminate(), Status::Ok),
+                _ => {}
+            }
+        }
     }
 
     #[test]

@@ -23,6 +23,8 @@ from helpers import (
     RVE_PARAMS,
     SAMPLE_F,
     SIGMA_NAMES,
+    new_slave,
+    set_parameters,
     slave,
     vrs,
 )
@@ -242,6 +244,27 @@ def test_directional_derivative_matches_rollback_finite_differences(model_descri
         # hyperelastic: dP/dF has major symmetry
         assert np.max(np.abs(a_p - a_p.T)) < 1e-9 * MU
     fmu.freeFMUstate(state)
+    fmu.terminate()
+    fmu.freeInstance()
+
+
+def test_directional_derivative_in_initialization_mode(model_description, unzipdir, vr):
+    # Hosts may ask for the initial tangent before the first step (FMI 2.0 allows it in
+    # initialization mode): neo-Hookean at F = I, A = lambda I(x)I + 2 mu sym.
+    fmu = new_slave(model_description, unzipdir, "init-tangent")
+    fmu.instantiate()
+    set_parameters(fmu, vr, {"model": "neo-hookean", "neo_hookean.mu": MU, "neo_hookean.lambda": LAMBDA})
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    pv, fv = vrs(vr, P_NAMES), vrs(vr, F_NAMES)
+    d11 = np.array(fmu.getDirectionalDerivative(pv, [fv[0]], [1.0])).reshape(3, 3)
+    d12 = np.array(fmu.getDirectionalDerivative(pv, [fv[1]], [1.0])).reshape(3, 3)
+    fmu.exitInitializationMode()
+    assert np.allclose(d11, np.diag([LAMBDA + 2 * MU, LAMBDA, LAMBDA]), rtol=1e-12, atol=1e-12 * MU)
+    expected12 = np.zeros((3, 3))
+    expected12[0, 1] = expected12[1, 0] = MU
+    assert np.allclose(d12, expected12, rtol=1e-12, atol=1e-12 * MU)
+    assert np.allclose(np.array(fmu.getDirectionalDerivative(pv, [fv[0]], [1.0])).reshape(3, 3), d11, rtol=0, atol=0)
     fmu.terminate()
     fmu.freeInstance()
 
