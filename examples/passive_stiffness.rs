@@ -6,7 +6,10 @@
 //! 0.01 µm/s over 245 µm = 4.08e-5 1/s, to 1 % strain, in water), and take Young's modulus as
 //! the least-squares slope of σ₃₃ against ε₃₃ = F₃₃ − 1 through the origin over ε ≤ 0.5 %.
 //! Then fit E = a·ρⁿ by least squares on log E against log ρ for each edge, with the 95 %
-//! confidence interval of n from Student's t.
+//! confidence interval of n from Student's t. With `--lateral strain` the lateral components of
+//! F are held at 1 instead (uniaxial strain, no mixed control): the slope is then the
+//! constrained modulus M, the paper's boundary conditions if "stretching the RVE as a whole"
+//! (its Appendix A2) leaves the other boundaries' relative displacements at zero.
 //!
 //! ```text
 //! cargo run --release --example passive_stiffness -- \
@@ -22,7 +25,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use homeostat::network::{self, GeneratorConfig};
 use homeostat::rve::RveGeometry;
-use homeostat::scene::Scene;
+use homeostat::scene::{Protocol, Scene};
 use homeostat::simulation::Simulation;
 use plotters::prelude::*;
 
@@ -40,6 +43,11 @@ struct Args {
     /// Internal time steps over the ramp to 1 % (default: the scene's).
     #[arg(long)]
     steps: Option<usize>,
+    /// Lateral boundary: `stress` (traction-free lateral faces, mixed control: Young's modulus E,
+    /// the scene's protocol) or `strain` (lateral F components held at 1: the constrained
+    /// modulus M = σ₃₃/ε₃₃, the paper's Appendix A2 reading of "stretching the RVE as a whole").
+    #[arg(long, default_value = "stress", value_parser = ["stress", "strain"])]
+    lateral: String,
     /// Output directory.
     #[arg(long, default_value = "target/passive_stiffness")]
     out: PathBuf,
@@ -260,7 +268,14 @@ fn plot_curves(runs: &[Run], path: &std::path::Path) -> Result<()> {
 fn main() -> Result<()> {
     let mut args = Args::parse();
     std::fs::create_dir_all(&args.out)?;
-    let base = Scene::preset("passive_stiffness").context("the passive_stiffness preset is missing")?;
+    let mut base = Scene::preset("passive_stiffness").context("the passive_stiffness preset is missing")?;
+    if args.lateral == "strain" {
+        let Protocol::UniaxialStress { axis, strain, duration } = base.protocol else {
+            anyhow::bail!("the passive_stiffness preset is not a uniaxial-stress protocol");
+        };
+        base.protocol = Protocol::UniaxialStrain { axis, strain, duration };
+        base.description = format!("{} (lateral faces held: uniaxial strain)", base.description);
+    }
     let total = args.concentrations.len() * args.seeds.len() * args.edges.len();
     let mut runs = Vec::new();
     if let Some(path) = &args.from_csv {
