@@ -356,7 +356,7 @@ impl Rve {
     /// step updates dP/dF_T and du/dF_T, F_T being the `f_end` of the paths that follow (one
     /// or several, each starting where the last ended). Costs one tangent (a factorisation and
     /// nine solves) per step; `Rve::take_chain` ends it.
-    pub fn begin_chain(&mut self) {
+    pub(crate) fn begin_chain(&mut self) {
         self.chain = Some(PathChain { chain: TangentChain::start(self.pattern.num_dofs()), steps: 0, path_start_df: SMatrix::zeros() });
     }
 
