@@ -215,3 +215,43 @@ fn simulations_stepped_concurrently_from_several_threads_give_the_sequential_res
         }
     }
 }
+
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    // The production path (generated network, parallel assembly, default linear solver:
+    // LDLᵀ-preconditioned GMRES, drag, mixed control, the tangent) in rayon pools of 1, 2 and 3
+    // threads: bit for bit.
+    let text = r#"
+[rve]
+edge_length = 40.0
+concentration = 1.5
+seed = 1
+[effects.drag]
+viscosity = 6.9e-4
+[protocol]
+kind = "uniaxial_stress"
+axis = 1
+strain = 0.02
+duration = 4.0
+[solver]
+time_step = 1.0
+"#;
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let s = scene(text);
+            let net = homeostat::simulation::scene_network(&s, std::path::Path::new("."), None).unwrap();
+            let mut sim = Simulation::new(s, &RveGeometry::from_network(&net)).unwrap();
+            sim.advance(2.0).unwrap();
+            let mut out = state_bits(&sim);
+            out.extend(bits(&sim.stress().unwrap()));
+            out.extend(sim.tangent().unwrap().iter().map(|v| v.to_bits()));
+            (net.nodes.len(), out)
+        })
+    };
+    let (nodes, one) = run(1);
+    assert!(nodes > 50, "a network worth the name ({nodes} nodes)");
+    for threads in [2, 3] {
+        assert!(run(threads).1 == one, "{threads} threads differ from 1 thread");
+    }
+}
