@@ -1248,7 +1248,8 @@ impl Scene {
 /// - `relaxation`: a table protocol, F₃₃ ramped to 1.02 in 2 s and held to 20 s, laterally
 ///   stress-free;
 /// - `quasi_static`: no effects (quasi-static load steps), 1 % uniaxial strain;
-/// - `homeostasis`: experiment E3, cells in a gel held at F = I (100 µm, 0.5·10⁶ cells/ml).
+/// - `homeostasis`: experiment E3, cells in a gel held at F = I (100 µm, 0.5·10⁶ cells/ml);
+/// - `residual_tension`: experiment E5, cells disrupted at 60 s with crosslinkers (60 µm).
 pub const PRESETS: &[(&str, &str)] = &[
     ("default", include_str!("../scenes/default.toml")),
     (
@@ -1259,4 +1260,8 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("relaxation", include_str!("../scenes/relaxation.toml")),
     ("quasi_static", include_str!("../scenes/quasi_static.toml")),
     ("homeostasis", include_str!("../scenes/homeostasis.toml")),
+    (
+        "residual_tension",
+        include_str!("../scenes/residual_tension.toml"),
+    ),
 ];

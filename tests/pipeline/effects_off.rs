@@ -3,7 +3,7 @@
 //! counted per thread (the effects are called on the thread that steps the simulation), so the
 //! test holds beside other tests running the same effects on other threads.
 
-use homeostat::effects::{drag, tether};
+use homeostat::effects::{crosslinkers, drag, tether};
 use homeostat::model;
 use homeostat::scene::Scene;
 use homeostat::simulation::Simulation;
@@ -22,7 +22,7 @@ time_step = 1.0
 #[test]
 fn a_scene_without_an_effect_calls_none_of_its_code_and_holds_none_of_its_state() {
     let g = model::random_geometry(40, Vector3::new(12.0, 12.0, 12.0), 4, 3);
-    let before = (drag::calls(), tether::calls());
+    let before = (drag::calls(), tether::calls(), crosslinkers::calls());
     let scene = Scene::from_toml_str(PROTOCOL, "off.toml").unwrap();
     let mut off = Simulation::new(scene, &g).unwrap();
     off.advance(2.0).unwrap();
@@ -30,7 +30,7 @@ fn a_scene_without_an_effect_calls_none_of_its_code_and_holds_none_of_its_state(
     let c = off.checkpoint().unwrap();
     off.restore(&c).unwrap();
     assert_eq!(
-        (drag::calls(), tether::calls()),
+        (drag::calls(), tether::calls(), crosslinkers::calls()),
         before,
         "effect code ran in a scene without effects"
     );
@@ -55,6 +55,7 @@ fn a_scene_without_an_effect_calls_none_of_its_code_and_holds_none_of_its_state(
             drag::calls as fn() -> u64,
         ),
         ("[effects.tether]\n", tether::calls),
+        ("[effects.crosslinkers]\n", crosslinkers::calls),
     ] {
         let before = calls();
         let scene = Scene::from_toml_str(&format!("{table}{PROTOCOL}"), "on.toml").unwrap();

@@ -5,6 +5,7 @@
 mod cells;
 mod cli_run;
 mod cli_stress;
+mod crosslinkers;
 mod effects;
 mod effects_off;
 mod output;

@@ -23,6 +23,25 @@ pub struct ElementSpan {
     pub length: f64,
 }
 
+impl ElementSpan {
+    /// The spots every `spacing` (µm) of fiber arc length on this element: (index k along the
+    /// fiber, ξ on the element) for start ≤ k·spacing < start + length.
+    pub fn spots(&self, spacing: f64) -> impl Iterator<Item = (u64, f64)> + '_ {
+        let k0 = (self.start / spacing - 1e-9).ceil().max(0.0) as u64;
+        let k1 = ((self.start + self.length) / spacing - 1e-9).ceil() as u64;
+        (k0..k1).map(move |k| {
+            let s = k as f64 * spacing;
+            let xi = (2.0 * (s - self.start) / self.length - 1.0).clamp(-1.0, 1.0);
+            (k, xi)
+        })
+    }
+
+    /// The key of spot `k` of this element's fiber: fiber · 2³² + k.
+    pub fn key(&self, k: u64) -> u64 {
+        (u64::from(self.fiber) << 32) | k
+    }
+}
+
 /// The spans of all elements of `model` (elements of a fiber are consecutive, in fiber order).
 pub fn element_spans(model: &RveModel) -> Vec<ElementSpan> {
     let mut out = Vec::with_capacity(model.elements.len());
@@ -91,13 +110,8 @@ pub fn for_each_in_shell(
         let mut x = [Vector3::zeros(); 3];
         let mut r = [UnitQuaternion::identity(); 3];
         model.gather(el, state, &shift, &mut x, &mut r);
-        // Spot indices k with start ≤ k·d < start + length.
-        let k0 = (span.start / spacing - 1e-9).ceil().max(0.0) as u64;
-        let k1 = ((span.start + span.length) / spacing - 1e-9).ceil() as u64;
         let interp = el.beam.interpolation();
-        for k in k0..k1 {
-            let s = k as f64 * spacing;
-            let xi = (2.0 * (s - span.start) / span.length - 1.0).clamp(-1.0, 1.0);
+        for (k, xi) in span.spots(spacing) {
             let n = interp.shape_functions(xi);
             let mut p = Vector3::zeros();
             for i in 0..nn {
@@ -107,7 +121,7 @@ pub fn for_each_in_shell(
             let d = (p - centre).norm();
             if d >= inner && d <= outer {
                 visit(Spot {
-                    key: (u64::from(span.fiber) << 32) | k,
+                    key: span.key(k),
                     element: e as u32,
                     xi,
                     shift,

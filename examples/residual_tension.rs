@@ -1,0 +1,363 @@
+//! Experiment E5 of docs/MODEL.md §7 (paper §3.3.3): residual matrix tension (RMT). Cells in a
+//! gel held at F = I contract it to a homeostatic tension while fiber–fiber crosslinkers form in
+//! the deformed network; at the disruption time the cells stop binding (k_on^{c−f} = 0), their
+//! adhesions dissolve, and the tension left is held by the linkers formed meanwhile. For every
+//! case — no linkers, transient linkers of several k_off,0, covalent linkers — and seed, the
+//! shipped scene `scenes/residual_tension.toml` is run on a generated network; the trace of the
+//! mean normal stress p = tr(P)/3 is read as the fraction of the homeostatic stress p_h (the mean
+//! of p over the last 10 s before the disruption) left at fixed times after it.
+//!
+//! ```text
+//! cargo run --release --example residual_tension -- --edge 60 --seeds 1,2,3 --out target/e5
+//! ```
+//! After the disruption, once the adhesions have dissolved (`--settle` s at the scene's Δt), the
+//! run continues with the larger step `--relax-step`: the fibers and the fluid relax within a
+//! fraction of a second, so what follows is the slow bond turnover, and the event probabilities
+//! 1 − exp(−kΔt) are exact for any Δt. Writes `runs.csv` (a row per run, rewritten after every
+//! run; runs already in it are skipped, so a stopped sweep resumes), `traces.csv` (p and the
+//! linker and cell counts at every step) and `residual_tension.png` (p/p_h against time, mean
+//! and min–max band over the seeds), and prints the Markdown table of docs/VALIDATION.md.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use homeostat::model::RveGeometry;
+use homeostat::network::{self, GeneratorConfig};
+use homeostat::scene::{Protocol, Scene};
+use homeostat::simulation::Simulation;
+use nalgebra::Matrix3;
+use plotters::prelude::*;
+
+#[derive(Parser)]
+struct Args {
+    /// RVE edge length (µm).
+    #[arg(long, default_value_t = 60.0)]
+    edge: f64,
+    /// Number of cells.
+    #[arg(long, default_value_t = 2)]
+    cells: u32,
+    /// Seeds (network generator, cell placement and every random stream).
+    #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
+    seeds: Vec<u64>,
+    /// Cases: `none`, `covalent` or k_off,0 in 1/s (transient).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "none,1e-3,3e-4,1e-4,covalent"
+    )]
+    cases: Vec<String>,
+    /// Disruption time (s): the cells bind until then.
+    #[arg(long, default_value_t = 60.0)]
+    disrupt: f64,
+    /// Time after the disruption at the scene's Δt, while the adhesions dissolve (s).
+    #[arg(long, default_value_t = 20.0)]
+    settle: f64,
+    /// Time step after that (s).
+    #[arg(long, default_value_t = 50.0)]
+    relax_step: f64,
+    /// End of the run (s).
+    #[arg(long, default_value_t = 3060.0)]
+    duration: f64,
+    /// Crosslinker formation rate k_on (1/s).
+    #[arg(long, default_value_t = 1e-4)]
+    binding_rate: f64,
+    /// Crosslinker spot spacing (µm).
+    #[arg(long, default_value_t = 0.8)]
+    spot_spacing: f64,
+    /// Time step before and just after the disruption (s); default the scene's.
+    #[arg(long)]
+    time_step: Option<f64>,
+    /// Times after the disruption at which the RMT fraction is reported (s).
+    #[arg(long, value_delimiter = ',', default_value = "100,1000,3000")]
+    report: Vec<f64>,
+    /// Output directory.
+    #[arg(long, default_value = "target/residual_tension")]
+    out: PathBuf,
+}
+
+/// The crosslinkers of a case: none, or k_off,0 (1/s; 0 is covalent).
+fn unbinding(case: &str) -> Result<Option<f64>> {
+    Ok(match case {
+        "none" => None,
+        "covalent" => Some(0.0),
+        k => Some(k.parse::<f64>().with_context(|| format!("case {k}"))?),
+    })
+}
+
+fn scene(args: &Args, case: &str, seed: u64) -> Result<Scene> {
+    let mut s =
+        Scene::preset("residual_tension").context("the residual_tension preset is missing")?;
+    s.rve.edge_length = args.edge;
+    s.rve.seed = seed;
+    s.protocol = Protocol::Hold {
+        duration: args.duration,
+    };
+    if let Some(dt) = args.time_step {
+        s.solver.time_step = dt;
+    }
+    let cells = s.effects.get_mut("cells").context("no cells")?;
+    cells.insert("count".into(), toml::Value::Integer(args.cells.into()));
+    cells.insert("disrupt_time".into(), toml::Value::Float(args.disrupt));
+    match unbinding(case)? {
+        None => {
+            s.effects.remove("crosslinkers");
+        }
+        Some(k) => {
+            let x = s
+                .effects
+                .get_mut("crosslinkers")
+                .context("no crosslinkers")?;
+            x.insert("unbinding_rate".into(), toml::Value::Float(k));
+            x.insert("binding_rate".into(), toml::Value::Float(args.binding_rate));
+            x.insert("spot_spacing".into(), toml::Value::Float(args.spot_spacing));
+        }
+    }
+    s.output.plots = false;
+    s.validate()?;
+    Ok(s)
+}
+
+fn output(sim: &Simulation, name: &str) -> f64 {
+    sim.effect_outputs()
+        .iter()
+        .find(|(n, _)| n == name)
+        .map_or(0.0, |(_, v)| *v)
+}
+
+struct Trace {
+    t: Vec<f64>,
+    p: Vec<f64>,
+}
+
+/// Runs one case and seed: the trace, p_h, and the row of runs.csv.
+fn run(args: &Args, case: &str, seed: u64, traces: &mut String) -> Result<(Trace, f64, String)> {
+    let scene = scene(args, case, seed)?;
+    let cfg = GeneratorConfig::cube(scene.rve.concentration, args.edge, seed);
+    let net = network::generate(&cfg, None)?.0;
+    let started = Instant::now();
+    let mut sim = Simulation::new(scene, &RveGeometry::from_network(&net))?;
+    let dt = sim.scene.solver.time_step;
+    let mut trace = Trace {
+        t: vec![0.0],
+        p: vec![0.0],
+    };
+    let mut max_changes = 0.0;
+    while sim.time() < args.duration * (1.0 - 1e-12) {
+        let h = if sim.time() < args.disrupt + args.settle - 1e-9 {
+            dt
+        } else {
+            args.relax_step
+        };
+        let h = h.min(args.duration - sim.time());
+        sim.scene.solver.time_step = h;
+        sim.advance_under(&Matrix3::identity(), h)?;
+        let p = sim.stress()?.trace() / 3.0;
+        trace.t.push(sim.time());
+        trace.p.push(p);
+        max_changes = output(&sim, "crosslinkers.formed") + output(&sim, "crosslinkers.broken");
+        writeln!(
+            traces,
+            "{case},{seed},{:.6},{:.6e},{},{},{},{:.4e},{},{}",
+            sim.time(),
+            p,
+            output(&sim, "crosslinkers.bound"),
+            output(&sim, "crosslinkers.formed"),
+            output(&sim, "crosslinkers.broken"),
+            output(&sim, "crosslinkers.tension_mean"),
+            output(&sim, "cells.focal_adhesions"),
+            output(&sim, "cells.clusters"),
+        )?;
+        eprint!(
+            "\r{case} seed {seed}: t = {:.0} s, p = {p:.3e} Pa, linkers {}   ",
+            sim.time(),
+            output(&sim, "crosslinkers.bound")
+        );
+    }
+    eprintln!();
+    let before: Vec<f64> = trace
+        .t
+        .iter()
+        .zip(&trace.p)
+        .filter(|(t, _)| **t > args.disrupt - 10.0 - 1e-9 && **t <= args.disrupt + 1e-9)
+        .map(|(_, p)| *p)
+        .collect();
+    let ph = before.iter().sum::<f64>() / before.len().max(1) as f64;
+    let mut row = format!("{},{case},{seed},{},{:.6e}", args.edge, net.nodes.len(), ph);
+    for &r in &args.report {
+        let _ = write!(row, ",{:.5}", at(&trace, args.disrupt + r) / ph);
+    }
+    let c = sim.counters();
+    let _ = write!(
+        row,
+        ",{},{},{},{},{},{},{},{:.1}",
+        output(&sim, "crosslinkers.bound"),
+        output(&sim, "crosslinkers.formed"),
+        output(&sim, "crosslinkers.broken"),
+        max_changes,
+        sim.solver.rve.workspace_counters().pattern_rebuilds,
+        c.newton_iterations,
+        c.step_cuts,
+        started.elapsed().as_secs_f64()
+    );
+    Ok((trace, ph, row))
+}
+
+/// p at time `t` (linear interpolation of the trace; the last value beyond it).
+fn at(trace: &Trace, t: f64) -> f64 {
+    for k in 1..trace.t.len() {
+        if trace.t[k] >= t {
+            let (t0, t1) = (trace.t[k - 1], trace.t[k]);
+            let w = (t - t0) / (t1 - t0);
+            return trace.p[k - 1] * (1.0 - w) + trace.p[k] * w;
+        }
+    }
+    *trace.p.last().unwrap_or(&f64::NAN)
+}
+
+fn plot(curves: &[(String, Vec<(f64, f64, f64, f64)>)], path: &std::path::Path) -> Result<()> {
+    anyhow::ensure!(
+        homeostat::plot_font::register_sans_serif(),
+        "the plot font could not be registered"
+    );
+    let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let tmax = curves
+        .iter()
+        .flat_map(|(_, c)| c.last().map(|p| p.0))
+        .fold(1.0, f64::max);
+    let ymax = curves
+        .iter()
+        .flat_map(|(_, c)| c.iter().map(|p| p.3))
+        .fold(1.0, f64::max);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "Residual matrix tension after disrupting the cells (E5)",
+            ("sans-serif", 22),
+        )
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(65)
+        .build_cartesian_2d(0.0..tmax, -0.05..ymax * 1.05)?;
+    chart
+        .configure_mesh()
+        .x_desc("time t (s)")
+        .y_desc("p / p_h (mean, min–max over seeds)")
+        .draw()?;
+    for (k, (label, c)) in curves.iter().enumerate() {
+        let colour = Palette99::pick(k).to_rgba();
+        let mut band: Vec<(f64, f64)> = c.iter().map(|p| (p.0, p.3)).collect();
+        band.extend(c.iter().rev().map(|p| (p.0, p.2)));
+        chart.draw_series(std::iter::once(Polygon::new(
+            band,
+            colour.mix(0.2).filled(),
+        )))?;
+        chart
+            .draw_series(LineSeries::new(
+                c.iter().map(|p| (p.0, p.1)),
+                colour.stroke_width(2),
+            ))?
+            .label(label.clone())
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    std::fs::create_dir_all(&args.out)?;
+    let runs_path = args.out.join("runs.csv");
+    let mut header = String::from("edge_um,case,seed,nodes,p_h_Pa");
+    for r in &args.report {
+        let _ = write!(header, ",rmt_at_{r}s");
+    }
+    header.push_str(",linkers_bound,linkers_formed,linkers_broken,bond_events,pattern_rebuilds,newton_iterations,step_cuts,wall_s");
+    let mut rows: Vec<String> = std::fs::read_to_string(&runs_path)
+        .map(|t| t.lines().skip(1).map(str::to_string).collect())
+        .unwrap_or_default();
+    let traces_path = args.out.join("traces.csv");
+    let mut traces_text = std::fs::read_to_string(&traces_path).unwrap_or_else(|_| {
+        "case,seed,time_s,p_Pa,linkers_bound,linkers_formed,linkers_broken,linker_tension_mean_pN,focal_adhesions,clusters\n".into()
+    });
+    for case in &args.cases {
+        unbinding(case)?;
+        for &seed in &args.seeds {
+            let key = format!("{},{case},{seed},", args.edge);
+            if rows.iter().any(|r| r.starts_with(&key)) {
+                eprintln!("skipping {case} seed {seed}: in {}", runs_path.display());
+                continue;
+            }
+            let (_, _, row) = run(&args, case, seed, &mut traces_text)?;
+            eprintln!("{row}");
+            rows.push(row);
+            std::fs::write(&runs_path, format!("{header}\n{}\n", rows.join("\n")))?;
+            std::fs::write(&traces_path, &traces_text)?;
+        }
+    }
+    // Curves of p/p_h over the seeds of each case, from traces.csv (all runs, resumed ones too).
+    let ph: std::collections::HashMap<(String, u64), f64> = rows
+        .iter()
+        .filter(|r| r.starts_with(&format!("{},", args.edge)))
+        .filter_map(|r| {
+            let f: Vec<&str> = r.split(',').collect();
+            Some(((f[1].to_string(), f[2].parse().ok()?), f[4].parse().ok()?))
+        })
+        .collect();
+    let mut curves = Vec::new();
+    for case in &args.cases {
+        let mut by_time: std::collections::BTreeMap<u64, Vec<f64>> = Default::default();
+        for line in traces_text.lines().skip(1) {
+            let f: Vec<&str> = line.split(',').collect();
+            let (Ok(seed), Ok(t), Ok(p)) = (
+                f[1].parse::<u64>(),
+                f[2].parse::<f64>(),
+                f[3].parse::<f64>(),
+            ) else {
+                continue;
+            };
+            if f[0] != case || !args.seeds.contains(&seed) {
+                continue;
+            }
+            if let Some(h) = ph.get(&(case.clone(), seed)) {
+                by_time
+                    .entry((t * 1000.0).round() as u64)
+                    .or_default()
+                    .push(p / h);
+            }
+        }
+        let c: Vec<(f64, f64, f64, f64)> = by_time
+            .into_iter()
+            .map(|(t, v)| {
+                let mean = v.iter().sum::<f64>() / v.len() as f64;
+                let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                (t as f64 / 1000.0, mean, lo, hi)
+            })
+            .collect();
+        if !c.is_empty() {
+            let label = match case.as_str() {
+                "none" => "no crosslinkers".to_string(),
+                "covalent" => "covalent (k_off,0 = 0)".to_string(),
+                k => format!("transient, k_off,0 = {k} 1/s"),
+            };
+            curves.push((label, c));
+        }
+    }
+    if !curves.is_empty() {
+        plot(&curves, &args.out.join("residual_tension.png"))?;
+    }
+    println!("{header}");
+    for r in &rows {
+        println!("{r}");
+    }
+    Ok(())
+}
