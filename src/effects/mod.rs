@@ -400,7 +400,7 @@ pub struct EffectSpec {
 
 /// Every effect a scene can enable. A new mechanism is one file in `src/effects/` and one
 /// line here.
-pub static REGISTRY: &[EffectSpec] = &[drag::SPEC, cells::SPEC, crosslinkers::SPEC, tether::SPEC];
+pub static REGISTRY: &[EffectSpec] = &[drag::SPEC, cells::SPEC, tether::SPEC, crosslinkers::SPEC];
 
 /// The registered effect called `name`.
 pub fn lookup(name: &str) -> Option<&'static EffectSpec> {

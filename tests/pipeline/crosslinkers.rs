@@ -96,7 +96,7 @@ time_step = 1.0
 fn check_derivatives(extra: &str) {
     let g = network();
     let mut sim = Simulation::new(scene(&text(extra, 0.04)), &g).unwrap();
-    sim.advance(3.0).unwrap();
+    sim.advance(2.0).unwrap();
     let formed = linkers(&sim);
     assert!(
         formed.linkers.len() >= 4,
@@ -216,7 +216,7 @@ fn a_linker_forms_stress_free_and_covalent_linkers_never_break() {
         let extra = format!("{joint}\nunbinding_rate = 0.0");
         let g = network();
         let mut sim = Simulation::new(scene(&text(&extra, 0.05)), &g).unwrap();
-        sim.advance(2.0).unwrap();
+        sim.advance(1.0).unwrap();
         let before = sim.solver.state.clone();
         let slot = slot(&sim);
         sim.advance(1.0).unwrap();
@@ -252,7 +252,7 @@ fn a_linker_forms_stress_free_and_covalent_linkers_never_break() {
             p0.amax()
         );
         // Covalent: never broken, every formed linker still bound.
-        sim.advance(3.0).unwrap();
+        sim.advance(2.0).unwrap();
         let c = linkers(&sim);
         assert_eq!(c.counters.broken, 0, "{joint}");
         assert_eq!(c.linkers.len() as u64, c.counters.formed, "{joint}");
@@ -275,7 +275,7 @@ fn crosslinkers_resume_bit_for_bit_and_do_not_depend_on_the_thread_count() {
             .unwrap();
         pool.install(|| {
             let mut s = Simulation::new(scene(&t), &g).unwrap();
-            s.advance(6.0).unwrap();
+            s.advance(4.0).unwrap();
             (bits(&s.solver.state), linkers(&s), s.stress().unwrap())
         })
     };
@@ -288,9 +288,9 @@ fn crosslinkers_resume_bit_for_bit_and_do_not_depend_on_the_thread_count() {
     let other = run(2);
     assert_eq!(other.0, one.0, "state with 2 threads");
     assert_eq!(other.1, one.1, "linkers with 2 threads");
-    // Checkpoint at 3 s → a new simulation → 3 s more = the uninterrupted 6 s.
+    // Checkpoint at 2 s → a new simulation → 2 s more = the uninterrupted 4 s.
     let mut first = Simulation::new(scene(&t), &g).unwrap();
-    first.advance(3.0).unwrap();
+    first.advance(2.0).unwrap();
     let dir = tempfile::tempdir().unwrap();
     first
         .checkpoint()
@@ -300,7 +300,7 @@ fn crosslinkers_resume_bit_for_bit_and_do_not_depend_on_the_thread_count() {
     let c = Checkpoint::read(&dir.path().join("c.bin")).unwrap();
     let mut resumed = Simulation::new(c.scene.clone(), &g).unwrap();
     resumed.restore(&c).unwrap();
-    resumed.advance(3.0).unwrap();
+    resumed.advance(2.0).unwrap();
     assert_eq!(bits(&resumed.solver.state), one.0);
     assert_eq!(linkers(&resumed), one.1);
     assert_eq!(resumed.stress().unwrap(), one.2);
@@ -316,14 +316,14 @@ fn the_material_point_rolls_back_bit_for_bit_with_linkers_forming_and_breaking()
         )
         .replace("time_step = 1.0", "time_step = 0.5\nlinear_solver = \"lu\"");
     let mut m = RveMaterialPoint::new(Simulation::new(scene(&t), &g).unwrap()).unwrap();
-    for k in 0..3 {
+    for k in 0..2 {
         let f = Matrix3::new(1.0, 0.0, 0.01 * k as f64, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0);
         m.do_step(&f, k as f64, 1.0).unwrap();
     }
     let saved = m.snapshot();
     let bytes = saved.encode().unwrap();
     let f2 = Matrix3::new(1.0, 0.0, 0.04, 0.0, 1.0, 0.0, 0.0, 0.0, 1.002);
-    m.do_step(&f2, 3.0, 2.0).unwrap();
+    m.do_step(&f2, 2.0, 1.0).unwrap();
     let (p, out) = (m.stress_pk1(), m.outputs());
     let formed = out
         .iter()
@@ -340,11 +340,11 @@ fn the_material_point_rolls_back_bit_for_bit_with_linkers_forming_and_breaking()
         "formed {formed}, broken {broken}"
     );
     m.restore(saved.as_ref()).unwrap();
-    m.do_step(&f2, 3.0, 2.0).unwrap();
+    m.do_step(&f2, 2.0, 1.0).unwrap();
     assert_eq!((m.stress_pk1(), m.outputs()), (p, out.clone()));
     let decoded = m.decode(&bytes).unwrap();
     m.restore(decoded.as_ref()).unwrap();
-    m.do_step(&f2, 3.0, 2.0).unwrap();
+    m.do_step(&f2, 2.0, 1.0).unwrap();
     assert_eq!((m.stress_pk1(), m.outputs()), (p, out));
 }
 

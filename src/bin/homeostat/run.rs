@@ -288,6 +288,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 "count",
             )?;
         }
+        if sim.solver.rve.effect("crosslinkers").is_some() {
+            let linkers = [
+                "crosslinkers.bound",
+                "crosslinkers.formed",
+                "crosslinkers.broken",
+            ];
+            plot::outputs_vs_time(
+                dir.join("crosslinkers_time.png"),
+                &rows,
+                &linkers,
+                "Fiber–fiber crosslinkers vs. time",
+                "count",
+            )?;
+        }
     }
     let c = sim.counters();
     eprintln!(

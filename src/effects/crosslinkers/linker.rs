@@ -106,6 +106,7 @@ pub struct LinkerElement<'a> {
 impl LinkerElement<'_> {
     /// A stress-free linker between the spot at ξₐ of element `ea` and the one at ξ_b of element
     /// `eb` seen through image `shift`, at `state`.
+    #[allow(clippy::too_many_arguments)]
     pub fn form(
         &self,
         state: &RveState,
