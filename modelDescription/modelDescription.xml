@@ -279,86 +279,134 @@
       <Integer/>
     </ScalarVariable>
     <!-- index 59 -->
+    <ScalarVariable name="crosslinkers.bound" valueReference="2018" description="Bound crosslinkers" causality="output" variability="discrete">
+      <Integer/>
+    </ScalarVariable>
+    <!-- index 60 -->
+    <ScalarVariable name="crosslinkers.formed" valueReference="2019" description="Crosslinkers formed since instantiation" causality="output" variability="discrete">
+      <Integer/>
+    </ScalarVariable>
+    <!-- index 61 -->
+    <ScalarVariable name="crosslinkers.broken" valueReference="2020" description="Crosslinkers broken since instantiation" causality="output" variability="discrete">
+      <Integer/>
+    </ScalarVariable>
+    <!-- index 62 -->
+    <ScalarVariable name="crosslinkers.tension_mean" valueReference="2021" description="Mean axial force of the bound crosslinkers (compression negative)" causality="output" variability="continuous">
+      <Real unit="pN"/>
+    </ScalarVariable>
+    <!-- index 63 -->
+    <ScalarVariable name="crosslinkers.tension_max" valueReference="2022" description="Largest axial tension of a bound crosslinker" causality="output" variability="continuous">
+      <Real unit="pN"/>
+    </ScalarVariable>
+    <!-- index 64 -->
+    <ScalarVariable name="crosslinkers.pairs_tested" valueReference="2023" description="Eligible free spot pairs a formation was drawn for, since instantiation" causality="output" variability="discrete">
+      <Integer/>
+    </ScalarVariable>
+    <!-- index 65 -->
     <ScalarVariable name="model" valueReference="1000" description="Material point model: rve (periodic collagen RVE (the default)), neo-hookean (compressible neo-Hookean law, analytic tangent (a test double for FMI couplings, not collagen))" causality="parameter" variability="fixed" initial="exact">
       <String start="rve"/>
     </ScalarVariable>
-    <!-- index 60 -->
+    <!-- index 66 -->
     <ScalarVariable name="scene" valueReference="1001" description="Scene: preset name (resources/scenes/NAME.toml) or path to a scene file (relative to resources/) (model rve)" causality="parameter" variability="fixed" initial="exact">
       <String start="default"/>
     </ScalarVariable>
-    <!-- index 61 -->
+    <!-- index 67 -->
     <ScalarVariable name="network_file" valueReference="1002" description="Network file to load instead of generating one (relative to resources/); empty: generate (model rve)" causality="parameter" variability="fixed" initial="exact">
       <String start=""/>
     </ScalarVariable>
-    <!-- index 62 -->
+    <!-- index 68 -->
     <ScalarVariable name="edge_length" valueReference="600" description="Edge length of the cubic RVE (model rve)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="um" start="100"/>
     </ScalarVariable>
-    <!-- index 63 -->
+    <!-- index 69 -->
     <ScalarVariable name="concentration" valueReference="601" description="Collagen concentration (paper Eq. 1) (model rve)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="mg/ml" start="1.5"/>
     </ScalarVariable>
-    <!-- index 64 -->
+    <!-- index 70 -->
     <ScalarVariable name="internal_time_step" valueReference="602" description="Internal time step of the RVE (model rve)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="s" start="0.5"/>
     </ScalarVariable>
-    <!-- index 65 -->
+    <!-- index 71 -->
     <ScalarVariable name="residual_tolerance" valueReference="603" description="Newton tolerance on the residual force (absolute) (model rve)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="pN" start="1e-8"/>
     </ScalarVariable>
-    <!-- index 66 -->
+    <!-- index 72 -->
     <ScalarVariable name="increment_tolerance" valueReference="604" description="Newton tolerance on the displacement increment (absolute) (model rve)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="um" start="1e-10"/>
     </ScalarVariable>
-    <!-- index 67 -->
+    <!-- index 73 -->
     <ScalarVariable name="seed" valueReference="800" description="Seed of the random streams (network generation, stochastic effects) (model rve)" causality="parameter" variability="fixed" initial="exact">
       <Integer start="1"/>
     </ScalarVariable>
-    <!-- index 68 -->
+    <!-- index 74 -->
     <ScalarVariable name="elements_per_fiber" valueReference="801" description="Beam elements per fiber (3-node Simo-Reissner elements) (model rve)" causality="parameter" variability="fixed" initial="exact">
       <Integer start="1"/>
     </ScalarVariable>
-    <!-- index 69 -->
+    <!-- index 75 -->
     <ScalarVariable name="neo_hookean.mu" valueReference="605" description="Shear modulus of the neo-Hookean test model (model neo-hookean)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="Pa" start="1000"/>
     </ScalarVariable>
-    <!-- index 70 -->
+    <!-- index 76 -->
     <ScalarVariable name="neo_hookean.lambda" valueReference="606" description="Lame constant lambda of the neo-Hookean test model (model neo-hookean)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="Pa" start="2000"/>
     </ScalarVariable>
-    <!-- index 71 -->
+    <!-- index 77 -->
     <ScalarVariable name="drag.viscosity" valueReference="3000" description="Viscosity of the background fluid (overrides the scene&apos;s [effects.drag] viscosity) (used only when set, for a scene that enables drag)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="Pa.s" start="0.00069"/>
     </ScalarVariable>
-    <!-- index 72 -->
+    <!-- index 78 -->
     <ScalarVariable name="cells.density" valueReference="3001" description="Cell density (cells/ml); the count is density x volume, rounded up (used only when set, for a scene that enables cells)" causality="parameter" variability="fixed" initial="exact">
       <Real start="500000"/>
     </ScalarVariable>
-    <!-- index 73 -->
+    <!-- index 79 -->
     <ScalarVariable name="cells.binding_rate" valueReference="3002" description="Binding rate k_on of focal adhesions, clusters and integrins (used only when set, for a scene that enables cells)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="1/s" start="0.1"/>
     </ScalarVariable>
-    <!-- index 74 -->
+    <!-- index 80 -->
     <ScalarVariable name="cells.stress_fiber_stiffness" valueReference="3003" description="Stiffness of each stress fiber (used only when set, for a scene that enables cells)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="pN/um" start="1000"/>
     </ScalarVariable>
-    <!-- index 75 -->
+    <!-- index 81 -->
     <ScalarVariable name="cells.contraction_speed" valueReference="3004" description="Shortening speed of the stress fibers&apos; rest lengths (used only when set, for a scene that enables cells)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="um/s" start="0.1"/>
     </ScalarVariable>
-    <!-- index 76 -->
+    <!-- index 82 -->
     <ScalarVariable name="cells.disrupt_time" valueReference="3005" description="From this time on k_on = 0 (actomyosin disrupted, the residual-tension protocol) (used only when set, for a scene that enables cells)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="s" start="1e300"/>
     </ScalarVariable>
-    <!-- index 77 -->
+    <!-- index 83 -->
     <ScalarVariable name="cells.chemistry_substeps" valueReference="3006" description="Sub-steps of the bond kinetics per mechanical step (at frozen forces) (used only when set, for a scene that enables cells)" causality="parameter" variability="fixed" initial="exact">
       <Integer start="1"/>
     </ScalarVariable>
-    <!-- index 78 -->
+    <!-- index 84 -->
     <ScalarVariable name="tether.stiffness" valueReference="3007" description="Spring stiffness of the verification effect tether (used only when set, for a scene that enables tether)" causality="parameter" variability="fixed" initial="exact">
       <Real unit="pN/um" start="50"/>
     </ScalarVariable>
-    <!-- index 79 -->
+    <!-- index 85 -->
+    <ScalarVariable name="crosslinkers.binding_rate" valueReference="3008" description="Formation rate k_on per eligible spot pair (paper Eq. 2) (used only when set, for a scene that enables crosslinkers)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="1/s" start="0.0001"/>
+    </ScalarVariable>
+    <!-- index 86 -->
+    <ScalarVariable name="crosslinkers.unbinding_rate" valueReference="3009" description="Force-free unbinding rate k_off,0 of Bell&apos;s law (Eq. 4); 0: covalent (used only when set, for a scene that enables crosslinkers)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="1/s" start="0.0001"/>
+    </ScalarVariable>
+    <!-- index 87 -->
+    <ScalarVariable name="crosslinkers.spot_spacing" valueReference="3010" description="Spacing of the binding spots along the fibers (used only when set, for a scene that enables crosslinkers)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="um" start="0.8"/>
+    </ScalarVariable>
+    <!-- index 88 -->
+    <ScalarVariable name="crosslinkers.min_length" valueReference="3011" description="Smallest spot distance at which a linker forms (used only when set, for a scene that enables crosslinkers)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="um" start="0.3"/>
+    </ScalarVariable>
+    <!-- index 89 -->
+    <ScalarVariable name="crosslinkers.max_length" valueReference="3012" description="Largest spot distance at which a linker forms (used only when set, for a scene that enables crosslinkers)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="um" start="0.7"/>
+    </ScalarVariable>
+    <!-- index 90 -->
+    <ScalarVariable name="crosslinkers.truss" valueReference="3013" description="Pin-jointed truss linkers instead of rigidly joined beams (used only when set, for a scene that enables crosslinkers)" causality="parameter" variability="fixed" initial="exact">
+      <Boolean start="false"/>
+    </ScalarVariable>
+    <!-- index 91 -->
     <ScalarVariable name="strain_input" valueReference="900" description="Inputs are the Green-Lagrange strain E[i,j] instead of F[i,j]" causality="parameter" variability="fixed" initial="exact">
       <Boolean start="false"/>
     </ScalarVariable>
@@ -405,48 +453,60 @@
       <Unknown index="56" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
       <Unknown index="57" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
       <Unknown index="58" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
+      <Unknown index="59" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
+      <Unknown index="60" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
+      <Unknown index="61" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
+      <Unknown index="62" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
+      <Unknown index="63" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
+      <Unknown index="64" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18"/>
     </Outputs>
     <InitialUnknowns>
-      <Unknown index="19" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="20" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="21" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="22" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="23" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="24" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="25" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="26" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="27" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="28" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="29" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="30" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="31" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="32" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="33" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="34" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="35" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="36" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="37" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="38" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="39" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="40" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="41" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="42" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="43" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="44" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="45" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="46" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="47" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="48" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="49" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="50" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="51" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="52" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="53" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="54" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="55" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="56" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="57" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
-      <Unknown index="58" dependencies="59 60 61 62 63 64 65 66 67 68 69 70 71 72 73 74 75 76 77 78 79"/>
+      <Unknown index="19" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="20" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="21" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="22" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="23" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="24" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="25" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="26" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="27" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="28" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="29" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="30" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="31" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="32" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="33" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="34" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="35" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="36" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="37" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="38" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="39" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="40" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="41" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="42" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="43" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="44" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="45" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="46" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="47" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="48" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="49" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="50" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="51" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="52" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="53" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="54" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="55" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="56" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="57" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="58" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="59" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="60" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="61" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="62" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="63" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
+      <Unknown index="64" dependencies="65 66 67 68 69 70 71 72 73 74 75 76 77 78 79 80 81 82 83 84 85 86 87 88 89 90 91"/>
     </InitialUnknowns>
   </ModelStructure>
 </fmiModelDescription>
