@@ -1,10 +1,11 @@
 //! What a changing set of couplings costs: the verification effect `tether` (a spring that binds
-//! and unbinds at constant rates, across a periodic face) on a generated network under a slow
-//! uniaxial strain ramp in water. Per step: wall time; over the run: how often the sparsity
+//! and unbinds at constant rates, across a periodic face), or the fiber–fiber `crosslinkers`
+//! (k_on = k_off,0 = the rate), on a generated network under a slow uniaxial strain ramp in water. Per step: wall time; over the run: how often the sparsity
 //! pattern was rebuilt, what a rebuild costs (pattern + symbolic analysis) against one numeric
 //! factorisation of the same matrix, and the same run without the effect for reference.
 //!
-//! `cargo run --release --example effects_bench -- [--edges 40,100] [--steps 40] [--rate 0.5]`
+//! `cargo run --release --example effects_bench -- [--edges 40,100] [--steps 40] [--rate 0.5]
+//! [--effect tether|crosslinkers]`
 
 use std::time::Instant;
 
@@ -26,11 +27,11 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn scene(with_tether: bool, steps: usize, rate: f64) -> anyhow::Result<Scene> {
-    let tether = if with_tether {
-        format!("[effects.tether]\nstiffness = 40.0\nrest_fraction = 0.9\nbinding_rate = {rate}\nunbinding_rate = {rate}\n")
-    } else {
-        String::new()
+fn scene(effect: Option<&str>, steps: usize, rate: f64) -> anyhow::Result<Scene> {
+    let tether = match effect {
+        Some("tether") => format!("[effects.tether]\nstiffness = 40.0\nrest_fraction = 0.9\nbinding_rate = {rate}\nunbinding_rate = {rate}\n"),
+        Some(name) => format!("[effects.{name}]\nbinding_rate = {rate}\nunbinding_rate = {rate}\n"),
+        None => String::new(),
     };
     let text = format!(
         "[effects.drag]\nviscosity = 6.9e-4\n{tether}[protocol]\nkind = \"uniaxial_strain\"\naxis = 3\nstrain = {}\nduration = {steps}.0\n[solver]\ntime_step = 1.0\n",
@@ -47,13 +48,14 @@ fn main() -> anyhow::Result<()> {
         .collect::<Result<_, _>>()?;
     let steps: usize = arg(&args, "--steps", 40);
     let rate: f64 = arg(&args, "--rate", 0.5);
+    let effect: String = arg(&args, "--effect", "tether".to_string());
     println!("| edge (µm) | nodes | effect | median step (s) | pattern rebuilds | rebuild: pattern + analysis (s) | one numeric factorisation (s) | rebuild / factorisation |");
     println!("|---|---|---|---|---|---|---|---|");
     for edge in edges {
         let net = network::generate(&GeneratorConfig::cube(1.5, edge, 1), None)?.0;
         let g = RveGeometry::from_network(&net);
-        for with_tether in [false, true] {
-            let mut sim = Simulation::new(scene(with_tether, steps, rate)?, &g)?;
+        for with in [None, Some(effect.as_str())] {
+            let mut sim = Simulation::new(scene(with, steps, rate)?, &g)?;
             let mut wall = Vec::new();
             while !sim.finished() {
                 let t = Instant::now();
@@ -72,11 +74,7 @@ fn main() -> anyhow::Result<()> {
             println!(
                 "| {edge} | {} | {} | {:.3} | {} of {} steps | {:.4} | {:.4} | {:.2} |",
                 sim.solver.rve.num_nodes(),
-                if with_tether {
-                    "tether (rates ".to_string() + &format!("{rate}/s)")
-                } else {
-                    "none".into()
-                },
+                with.map_or("none".into(), |e| format!("{e} (rates {rate}/s)")),
                 median(wall),
                 w.pattern_rebuilds,
                 steps,
