@@ -217,7 +217,10 @@ fn at(trace: &Trace, t: f64) -> f64 {
     *trace.p.last().unwrap_or(&f64::NAN)
 }
 
-fn plot(curves: &[(String, Vec<(f64, f64, f64, f64)>)], path: &std::path::Path) -> Result<()> {
+/// A case's curve: (time in s, mean, min, max of p/p_h over the seeds).
+type Curve = Vec<(f64, f64, f64, f64)>;
+
+fn plot(curves: &[(String, Curve)], path: &std::path::Path) -> Result<()> {
     anyhow::ensure!(
         homeostat::plot_font::register_sans_serif(),
         "the plot font could not be registered"
@@ -334,7 +337,7 @@ fn main() -> Result<()> {
                     .push(p / h);
             }
         }
-        let c: Vec<(f64, f64, f64, f64)> = by_time
+        let c: Curve = by_time
             .into_iter()
             .map(|(t, v)| {
                 let mean = v.iter().sum::<f64>() / v.len() as f64;
