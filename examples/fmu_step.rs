@@ -10,10 +10,12 @@
 //!   networks of the edge lengths given by `--edges` (default 40 and 100 µm at 1.5 mg/ml, seed 1),
 //!   internal time step 1 s, communication steps of 1 s with F₃₃ ramped by 0.2 % per step (one
 //!   uncut internal step each). Each step is taken in turn through the FMU, through
-//!   [`RveMaterialPoint::do_step`] (what the FMU wraps: the step, P, σ, W and the tangent) and
+//!   [`RveMaterialPoint::do_step`] (what the FMU wraps: the step, P, σ, W; the tangent only when
+//!   asked), through a material point asked for its tangent after every step (an FE² host) and
 //!   through [`Simulation::advance_under`] (the bare time step), on identical states — the
 //!   outputs are checked to be bitwise equal, so the three do the same work; the order of the
-//!   three rotates from step to step — and the ratio of the medians is reported. Instantiation (fmi2Instantiate … fmi2ExitInitializationMode …
+//!   four rotates from step to step — and the ratio of the medians is reported. Then steps at
+//!   rest (F = I held, P = 0), with and without the tangent asked for. Instantiation (fmi2Instantiate … fmi2ExitInitializationMode …
 //!   fmi2FreeInstance) is timed with the pre-generated network of `resources/networks/` and
 //!   with a copy of the FMU without it (the network is then generated).
 //!
@@ -352,10 +354,13 @@ fn rve(fmu: &Fmu, args: &Args, edge: f64) {
     // one step at a time through the FMU, the material point and the bare simulation
     let mut s = rve_slave(fmu, edge, &args.scene);
     let mut m = RveMaterialPoint::from_parameters(&p).unwrap();
+    // A host that asks for dP/dF after every step (an FE² host): the tangent chained as it goes.
+    let mut m_tangent = RveMaterialPoint::from_parameters(&p).unwrap();
+    m_tangent.tangent().unwrap();
     let mut sim = bare_simulation(&p, &network);
     let nodes = sim.solver.rve.num_nodes();
-    let (mut t_fmu, mut t_mp, mut t_sim, mut newton) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut t_fmu, mut t_mp, mut t_sim, mut t_tangent, mut newton) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let it_vr = vr_of(fmu, "newton_iterations");
     for k in 1..=steps {
         let mut f = Matrix3::identity();
@@ -364,8 +369,9 @@ fn rve(fmu: &Fmu, args: &Args, edge: f64) {
 
         // the three in a rotating order, so that none always runs first (caches, the other
         // job's scheduling, the idle worker threads of the previous one)
-        let (mut p_fmu, mut p_mp, mut p_sim) = (Vec::new(), Vec::new(), Vec::new());
-        for variant in (0..3).map(|i| (i + k) % 3) {
+        let (mut p_fmu, mut p_mp, mut p_sim, mut p_tangent) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for variant in (0..4).map(|i| (i + k) % 4) {
             let start = Instant::now();
             match variant {
                 0 => {
@@ -379,6 +385,13 @@ fn rve(fmu: &Fmu, args: &Args, edge: f64) {
                     p_mp = flat(&m.stress_pk1());
                     let _ = (m.stress_cauchy(), m.energy_density());
                     t_mp.push(start.elapsed().as_secs_f64());
+                }
+                2 => {
+                    m_tangent.do_step(&f, t, INTERNAL_STEP).unwrap();
+                    p_tangent = flat(&m_tangent.stress_pk1());
+                    let _ = (m_tangent.stress_cauchy(), m_tangent.energy_density());
+                    m_tangent.tangent().unwrap();
+                    t_tangent.push(start.elapsed().as_secs_f64());
                 }
                 _ => {
                     sim.advance_under(&f, INTERNAL_STEP).unwrap();
@@ -396,12 +409,42 @@ fn rve(fmu: &Fmu, args: &Args, edge: f64) {
                 && p_sim
                     .iter()
                     .zip(&p_mp)
+                    .all(|(a, b)| a.to_bits() == b.to_bits())
+                && p_tangent
+                    .iter()
+                    .zip(&p_mp)
                     .all(|(a, b)| a.to_bits() == b.to_bits()),
             "step {k}: P differs between the FMU, the material point and the simulation"
         );
         newton.push(s.get_integer(&[it_vr]).unwrap()[0] as f64);
     }
     let ratio_mp: Vec<f64> = t_fmu.iter().zip(&t_mp).map(|(a, b)| a / b).collect();
+    // Steps at rest: F = I held from the reference state (P = 0), through the FMU, and through
+    // a material point asked for its tangent after every step.
+    let mut rest = rve_slave(fmu, edge, &args.scene);
+    let mut rest_tangent = RveMaterialPoint::from_parameters(&p).unwrap();
+    rest_tangent.tangent().unwrap();
+    let identity = flat(&Matrix3::identity());
+    let (mut t_rest, mut t_rest_tangent) = (Vec::new(), Vec::new());
+    for k in 0..steps {
+        let t = k as f64 * INTERNAL_STEP;
+        let start = Instant::now();
+        rest.set_real(&fv, &identity).unwrap();
+        rest.do_step(t, INTERNAL_STEP).unwrap();
+        let p_rest = rest.get_real(&pv).unwrap();
+        t_rest.push(start.elapsed().as_secs_f64());
+        let start = Instant::now();
+        rest_tangent
+            .do_step(&Matrix3::identity(), t, INTERNAL_STEP)
+            .unwrap();
+        rest_tangent.tangent().unwrap();
+        t_rest_tangent.push(start.elapsed().as_secs_f64());
+        assert!(
+            p_rest.iter().all(|v| v.abs() < 1e-12),
+            "P at rest: {p_rest:?}"
+        );
+    }
+    drop(rest);
     let state = s.get_fmu_state(None).unwrap();
     let fmu_state_bytes = s.serialize_fmu_state(state).unwrap().len();
     // What an FE² host pays per macroscopic Newton iterate for the rollback: fmi2GetFMUstate
@@ -450,12 +493,24 @@ fn rve(fmu: &Fmu, args: &Args, edge: f64) {
         median(t_fmu.clone()) * 1e3
     );
     println!(
-        "| same step, RveMaterialPoint::do_step + P, σ, W (step + tangent) | {:.2} ms |",
+        "| same step, RveMaterialPoint::do_step + P, σ, W (tangent not asked) | {:.2} ms |",
         median(t_mp.clone()) * 1e3
     );
     println!(
         "| same step, Simulation::advance_under + P (no tangent) | {:.2} ms |",
         median(t_sim.clone()) * 1e3
+    );
+    println!(
+        "| same step + fmi2GetDirectionalDerivative's tangent (asked after every step) | {:.2} ms |",
+        median(t_tangent) * 1e3
+    );
+    println!(
+        "| step at rest (F = I held, P = 0) through the FMU | {:.3} ms |",
+        median(t_rest) * 1e3
+    );
+    println!(
+        "| step at rest + tangent (asked after every step) | {:.2} ms |",
+        median(t_rest_tangent) * 1e3
     );
     println!(
         "| ratio FMU / RveMaterialPoint (of medians; median of per-step ratios) | {:.3} ({:.3}) |",

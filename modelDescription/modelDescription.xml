@@ -211,7 +211,7 @@
       <Integer/>
     </ScalarVariable>
     <!-- index 42 -->
-    <ScalarVariable name="drag.evaluations" valueReference="2001" description="Residual evaluations of the viscous background in converged steps since instantiation" causality="output" variability="discrete">
+    <ScalarVariable name="drag.evaluations" valueReference="2001" description="Residual evaluations of the viscous background by the Newton solves of converged steps since instantiation (tangent evaluations do not count)" causality="output" variability="discrete">
       <Integer/>
     </ScalarVariable>
     <!-- index 43 -->

@@ -64,7 +64,10 @@ impl Rve {
         let n = self.block_pattern().num_dofs();
         let mut residual = vec![0.0; n];
         let mut values = vec![0.0; self.block_pattern().nnz()];
-        self.evaluate(state, 1.0, &mut residual, Some(&mut values))?;
+        let solving = std::mem::replace(&mut self.step.info.solving, false);
+        let evaluated = self.evaluate(state, 1.0, &mut residual, Some(&mut values));
+        self.step.info.solving = solving;
+        evaluated?;
         solver
             .factor(self.block_pattern().matrix(&values))
             .map_err(|e| ProblemError(e.to_string()))?;

@@ -70,7 +70,8 @@ pub struct ProblemError(pub String);
 #[derive(Clone, Debug)]
 pub struct NewtonConfig {
     /// Converged when ‖r‖ ≤ max(`residual_abs`, `residual_rel`·‖r₀‖), r₀ the residual at the start
-    /// of the step (pN and pN·µm mixed).
+    /// of the step (pN and pN·µm mixed), and the last increment is small. A step whose start
+    /// (the predictor) already has ‖r₀‖ ≤ `residual_abs` is accepted without an iteration.
     pub residual_abs: f64,
     /// See `residual_abs`.
     pub residual_rel: f64,
@@ -462,7 +463,27 @@ impl NewtonSolver {
         let mut last_alpha = 0.0;
         let mut last_residual = f64::INFINITY;
         let mut have_tangent_at_state = false;
-        let mut energy = 0.0;
+        // A step whose start already satisfies the absolute residual tolerance is accepted as it
+        // is, for one residual evaluation: no tangent, no factorisation (a step at rest, or a
+        // predictor that is the solution). No increment is taken, so the increment test is void.
+        let t0 = Instant::now();
+        let mut energy = match problem.evaluate(state, lambda1, &mut self.residual, None) {
+            Ok(e) => e,
+            Err(e) => {
+                return StepOutcome::Failed {
+                    residual_norm: f64::NAN,
+                    reason: e.0,
+                }
+            }
+        };
+        report.assembly_seconds += t0.elapsed().as_secs_f64();
+        let rn = norm(&self.residual);
+        if rn <= cfg.residual_abs {
+            return StepOutcome::Converged {
+                residual_norm: rn,
+                energy,
+            };
+        }
         for iteration in 0..=cfg.max_iterations {
             if !have_tangent_at_state {
                 let t0 = Instant::now();

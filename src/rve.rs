@@ -608,6 +608,7 @@ impl NonlinearProblem for Rve {
             dt,
             f0: state.f,
             f1,
+            solving: true,
         };
         self.step.effect_error = None;
         self.step.lambda = lambda1;

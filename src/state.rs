@@ -180,6 +180,17 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 }
 
 impl RveState {
+    /// Whether `other` is in the same configuration, bit for bit: nodes, F, time and clocks — what
+    /// a deterministic replay of a step must reproduce. Counters and the effects' states may
+    /// differ in work counts (a replay with the tangent chain on evaluates more) and wall times.
+    pub fn same_configuration(&self, other: &RveState) -> bool {
+        self.nodes == other.nodes
+            && self.f == other.f
+            && self.time == other.time
+            && self.step == other.step
+            && self.converged_steps == other.converged_steps
+            && self.seed == other.seed
+    }
     /// The versioned bytes of this state for the RVE with `fingerprint`
     /// ([`crate::model::RveModel::fingerprint`]): magic, version, fingerprint, payload length,
     /// payload (postcard), FNV-1a checksum of the payload. `names` are the effects' scene names

@@ -46,7 +46,7 @@ pub const SPEC: EffectSpec = EffectSpec {
             name: "evaluations",
             unit: None,
             kind: ValueKind::Integer,
-            description: "Residual evaluations of the viscous background in converged steps since instantiation",
+            description: "Residual evaluations of the viscous background by the Newton solves of converged steps since instantiation (tangent evaluations do not count)",
         },
     ],
     parameters: &[ParameterSpec {
@@ -296,7 +296,9 @@ impl Effect for Drag {
             return Ok(());
         }
         count();
-        self.evaluations.fetch_add(1, Ordering::Relaxed);
+        if ctx.step.solving {
+            self.evaluations.fetch_add(1, Ordering::Relaxed);
+        }
         if !(self.dt > 0.0) {
             return Ok(());
         }

@@ -93,6 +93,10 @@ pub struct StepInfo {
     pub f0: Matrix3<f64>,
     /// See `f0`.
     pub f1: Matrix3<f64>,
+    /// Whether the hook is called by the step's Newton solve (false: by a tangent evaluation
+    /// after convergence, which a host may or may not ask for). Effects count work only then, so
+    /// that their counters do not depend on whether anyone asked for dP/dF.
+    pub solving: bool,
 }
 
 impl Default for StepInfo {
@@ -104,6 +108,7 @@ impl Default for StepInfo {
             dt: 0.0,
             f0: Matrix3::identity(),
             f1: Matrix3::identity(),
+            solving: false,
         }
     }
 }

@@ -19,10 +19,19 @@
 //! tangent dP/dF of the communication step (effects included): chained through its internal
 //! steps, see [`Simulation::tangent`].
 //!
+//! The tangent costs a factorisation per internal step, and most hosts never ask for it (a
+//! co-simulation master that only reads P). So it is computed when first asked for: until a host
+//! calls `fmi2GetDirectionalDerivative`, a step keeps the state it started from and, on request,
+//! replays itself from there with the chain on — the replay is bitwise the step already taken
+//! (the random streams are keyed by the converged step clock), which is checked, so the tangent is
+//! exactly the one an eager step would have reported. After the first request every step chains
+//! at once (an FE² host asks at every iterate; replaying would double its cost).
+//!
 //! State: a snapshot is the simulation's one [`RveState`] with the outputs of the last step (P,
-//! the energy density and the interval's tangent, which depends on the step's path and so is
-//! not a function of the state alone); its bytes are the state's encoding (the same as a
-//! checkpoint's) followed by those outputs.
+//! the energy density and the interval's tangent — or, not yet computed, the start state and
+//! input of the step that defines it — which depends on the step's path and so is not a function
+//! of the state alone); its bytes are the state's encoding (the same as a checkpoint's) followed
+//! by those outputs.
 
 use std::any::Any;
 use std::path::PathBuf;
@@ -211,10 +220,30 @@ pub struct RveMaterialPoint {
     sim: Simulation,
     stress: Matrix3<f64>,
     energy: f64,
-    tangent: Tangent,
+    tangent: TangentCache,
+    /// Whether a host has asked for the tangent: from then on steps chain it as they go.
+    tangent_wanted: bool,
     /// The RVE's fingerprint, computed once: hashing the model costs milliseconds at 100 µm,
     /// and an FE² host saves and restores the state on every macroscopic Newton iterate.
     fingerprint: u64,
+}
+
+/// The tangent of the last communication step, or what defines it until it is asked for.
+#[derive(Clone, Debug, PartialEq)]
+enum TangentCache {
+    /// Computed (Pa).
+    Known(Tangent),
+    /// That of one internal step of this length (s) from the current state with F held: the
+    /// reference state's, before any communication step.
+    OfAStep(f64),
+    /// The static tangent at the current state (quasi-static scenes: no memory, no path).
+    AtState,
+    /// The communication step `(f, h)` taken from `start`: replayed with the chain on.
+    Replay {
+        start: Box<RveState>,
+        f: Matrix3<f64>,
+        h: f64,
+    },
 }
 
 /// A snapshot of the RVE material point (see the module documentation).
@@ -223,29 +252,98 @@ struct RveSnapshot {
     state: RveState,
     stress: Matrix3<f64>,
     energy: f64,
-    tangent: Tangent,
+    tangent: TangentCache,
     /// The state's encoding needs the RVE's fingerprint and effect names.
     fingerprint: u64,
     names: Vec<&'static str>,
 }
 
 /// Magic and version of the material point's bytes (state encoding + outputs).
-const SNAPSHOT_MAGIC: &[u8; 8] = b"HSTRVE03";
+const SNAPSHOT_MAGIC: &[u8; 8] = b"HSTRVE04";
+
+/// Tags of [`TangentCache`] in the snapshot bytes.
+const TANGENT_KNOWN: u64 = 0;
+const TANGENT_OF_A_STEP: u64 = 1;
+const TANGENT_AT_STATE: u64 = 2;
+const TANGENT_REPLAY: u64 = 3;
+
+fn put_f64s<'a>(out: &mut Vec<u8>, values: impl IntoIterator<Item = &'a f64>) {
+    for v in values {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+}
+
+/// A length-prefixed state encoding.
+fn put_state(out: &mut Vec<u8>, state: &[u8]) {
+    out.extend_from_slice(&(state.len() as u64).to_le_bytes());
+    out.extend_from_slice(state);
+}
+
+/// Reads the snapshot bytes in order; every read is bounds-checked.
+struct Reader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
+        let end = self
+            .at
+            .checked_add(n)
+            .filter(|&e| e <= self.bytes.len())
+            .ok_or("truncated")?;
+        let out = &self.bytes[self.at..end];
+        self.at = end;
+        Ok(out)
+    }
+
+    fn u64(&mut self) -> Result<u64, String> {
+        let b = self.take(8)?;
+        Ok(u64::from_le_bytes(b.try_into().map_err(|_| "truncated")?))
+    }
+
+    /// `n` finite values.
+    fn f64s(&mut self, n: usize) -> Result<Vec<f64>, String> {
+        let values: Vec<f64> = self
+            .take(8 * n)?
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+            .collect();
+        if values.iter().any(|v| !v.is_finite()) {
+            return Err("non-finite outputs".into());
+        }
+        Ok(values)
+    }
+
+    /// A length-prefixed state encoding.
+    fn state(&mut self) -> Result<&'a [u8], String> {
+        let n = usize::try_from(self.u64()?).map_err(|_| "truncated")?;
+        self.take(n)
+    }
+}
 
 impl ModelSnapshot for RveSnapshot {
     fn encode(&self) -> Result<Vec<u8>, String> {
         let state = self.state.encode(self.fingerprint, &self.names)?;
-        let mut out = Vec::with_capacity(16 + state.len() + 8 * 91);
+        let mut out = Vec::with_capacity(32 + state.len() + 8 * 91);
         out.extend_from_slice(SNAPSHOT_MAGIC);
-        out.extend_from_slice(&(state.len() as u64).to_le_bytes());
-        out.extend_from_slice(&state);
-        for v in self
-            .stress
-            .iter()
-            .chain(std::iter::once(&self.energy))
-            .chain(self.tangent.iter())
-        {
-            out.extend_from_slice(&v.to_le_bytes());
+        put_state(&mut out, &state);
+        put_f64s(&mut out, self.stress.iter().chain([&self.energy]));
+        match &self.tangent {
+            TangentCache::Known(a) => {
+                out.extend_from_slice(&TANGENT_KNOWN.to_le_bytes());
+                put_f64s(&mut out, a.iter());
+            }
+            TangentCache::OfAStep(dt) => {
+                out.extend_from_slice(&TANGENT_OF_A_STEP.to_le_bytes());
+                put_f64s(&mut out, [dt]);
+            }
+            TangentCache::AtState => out.extend_from_slice(&TANGENT_AT_STATE.to_le_bytes()),
+            TangentCache::Replay { start, f, h } => {
+                out.extend_from_slice(&TANGENT_REPLAY.to_le_bytes());
+                put_f64s(&mut out, f.iter().chain([h]));
+                put_state(&mut out, &start.encode(self.fingerprint, &self.names)?);
+            }
         }
         Ok(out)
     }
@@ -301,17 +399,14 @@ impl RveMaterialPoint {
         // At the reference state there is no last step: the tangent reported is that of the
         // first internal step (F held at I over `internal_time_step`), the derivative a host's
         // first communication step of that length will have.
-        let dt = sim.scene.solver.time_step;
-        let tangent = sim
-            .solver
-            .tangent_of_a_step(dt)
-            .map_err(|e| ModelError::InvalidState(e.to_string()))?;
+        let tangent = TangentCache::OfAStep(sim.scene.solver.time_step);
         let fingerprint = sim.solver.rve.model.fingerprint();
         Ok(Self {
             sim,
             stress,
             energy,
             tangent,
+            tangent_wanted: false,
             fingerprint,
         })
     }
@@ -321,11 +416,56 @@ impl RveMaterialPoint {
         &self.sim
     }
 
-    fn refresh_outputs(&mut self) -> Result<(), String> {
+    /// P, W and the tangent (or its recipe) of the step just taken from `start` with `(f, h)`.
+    fn refresh_outputs(
+        &mut self,
+        start: Option<RveState>,
+        f: &Matrix3<f64>,
+        h: f64,
+    ) -> Result<(), String> {
         self.stress = self.sim.stress().map_err(|e| e.to_string())?;
         self.energy = self.sim.energy_density().map_err(|e| e.to_string())?;
-        self.tangent = self.sim.tangent().map_err(|e| e.to_string())?;
+        self.tangent = match start {
+            None => TangentCache::Known(self.sim.tangent().map_err(|e| e.to_string())?),
+            Some(_) if self.sim.solver.rve.is_quasi_static() => TangentCache::AtState,
+            Some(start) => TangentCache::Replay {
+                start: Box::new(start),
+                f: *f,
+                h,
+            },
+        };
         Ok(())
+    }
+
+    /// Computes the tangent the cache describes.
+    fn compute_tangent(&mut self) -> Result<Tangent, String> {
+        match self.tangent.clone() {
+            TangentCache::Known(a) => Ok(a),
+            TangentCache::OfAStep(dt) => self
+                .sim
+                .solver
+                .tangent_of_a_step(dt)
+                .map_err(|e| e.to_string()),
+            TangentCache::AtState => self.sim.tangent().map_err(|e| e.to_string()),
+            TangentCache::Replay { start, f, h } => {
+                let reached = self.sim.solver.state.clone();
+                self.sim.install(*start);
+                self.sim.chain_interval_tangents(true);
+                // An incomplete step replays to the same failure: its tangent is that of the
+                // state it reached, as an eager step's would be.
+                let _ = self.sim.advance_under(&f, h);
+                let tangent = self.sim.tangent().map_err(|e| e.to_string());
+                let same = self.sim.solver.state.same_configuration(&reached);
+                self.sim.install(reached);
+                if !same {
+                    return Err(
+                        "the replay of the last step to compute its tangent did not reproduce it"
+                            .into(),
+                    );
+                }
+                tangent
+            }
+        }
     }
 }
 
@@ -339,9 +479,11 @@ impl MaterialPoint for RveMaterialPoint {
         // The FMU's time is the host's; the simulation keeps its own internal clock.
         let t_start = self.sim.time();
         let steps_before = self.sim.step_index();
+        let start = (!self.tangent_wanted).then(|| self.sim.solver.state.clone());
+        self.sim.chain_interval_tangents(self.tangent_wanted);
         match self.sim.advance_under(f, h) {
             Ok(r) => {
-                self.refresh_outputs()
+                self.refresh_outputs(start, f, h)
                     .map_err(|e| ModelError::StepIncomplete {
                         reached: t + h,
                         reason: e,
@@ -355,7 +497,7 @@ impl MaterialPoint for RveMaterialPoint {
             Err(e) => {
                 let reached = t + (self.sim.time() - t_start);
                 if self.sim.step_index() > steps_before {
-                    if let Err(e2) = self.refresh_outputs() {
+                    if let Err(e2) = self.refresh_outputs(start, f, h) {
                         return Err(ModelError::InvalidState(e2));
                     }
                 }
@@ -384,7 +526,10 @@ impl MaterialPoint for RveMaterialPoint {
     }
 
     fn tangent(&mut self) -> Result<Tangent, ModelError> {
-        Ok(self.tangent)
+        self.tangent_wanted = true;
+        let a = self.compute_tangent().map_err(ModelError::InvalidState)?;
+        self.tangent = TangentCache::Known(a);
+        Ok(a)
     }
 
     fn outputs(&self) -> Vec<(String, f64)> {
@@ -397,7 +542,7 @@ impl MaterialPoint for RveMaterialPoint {
             state: self.sim.solver.state.clone(),
             stress: self.stress,
             energy: self.energy,
-            tangent: self.tangent,
+            tangent: self.tangent.clone(),
             fingerprint: self.fingerprint,
             names: rve.effect_names(),
         })
@@ -418,7 +563,7 @@ impl MaterialPoint for RveMaterialPoint {
         self.sim.install(s.state.clone());
         self.stress = s.stress;
         self.energy = s.energy;
-        self.tangent = s.tangent;
+        self.tangent = s.tangent.clone();
         Ok(())
     }
 
@@ -430,38 +575,46 @@ impl MaterialPoint for RveMaterialPoint {
                 String::from_utf8_lossy(SNAPSHOT_MAGIC)
             )));
         }
-        let n = u64::from_le_bytes(bytes[8..16].try_into().unwrap_or([0; 8]));
-        let end = usize::try_from(n)
-            .ok()
-            .and_then(|n| n.checked_add(16))
-            .filter(|&e| e <= bytes.len())
-            .ok_or_else(|| bad("truncated".into()))?;
-        if bytes.len() != end + 8 * 91 {
-            return Err(bad(format!(
-                "{} bytes, expected {}",
-                bytes.len(),
-                end + 8 * 91
-            )));
-        }
-        let state = self
-            .sim
-            .solver
-            .rve
-            .decode_state(&bytes[16..end])
-            .map_err(|e| bad(e.to_string()))?;
-        let values: Vec<f64> = bytes[end..]
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
-            .collect();
-        if values.iter().any(|v| !v.is_finite()) {
-            return Err(bad("non-finite outputs".into()));
-        }
         let rve = &self.sim.solver.rve;
+        let decode_state = |b: &[u8]| rve.decode_state(b).map_err(|e| bad(e.to_string()));
+        let mut r = Reader {
+            bytes: &bytes[8..],
+            at: 0,
+        };
+        let state = decode_state(r.state().map_err(bad)?)?;
+        let values = r.f64s(10).map_err(bad)?;
+        let tangent = match r.u64().map_err(bad)? {
+            TANGENT_KNOWN => {
+                TangentCache::Known(Tangent::from_column_slice(&r.f64s(81).map_err(bad)?))
+            }
+            TANGENT_OF_A_STEP => {
+                let dt = r.f64s(1).map_err(bad)?[0];
+                if !(dt >= 0.0) {
+                    return Err(bad(format!("tangent step length {dt} s")));
+                }
+                TangentCache::OfAStep(dt)
+            }
+            TANGENT_AT_STATE => TangentCache::AtState,
+            TANGENT_REPLAY => {
+                let v = r.f64s(10).map_err(bad)?;
+                let (f, h) = (Matrix3::from_column_slice(&v[..9]), v[9]);
+                crate::model::check_deformation_gradient(&f).map_err(|e| bad(e.to_string()))?;
+                if !(h > 0.0) {
+                    return Err(bad(format!("replayed step length {h} s")));
+                }
+                let start = Box::new(decode_state(r.state().map_err(bad)?)?);
+                TangentCache::Replay { start, f, h }
+            }
+            tag => return Err(bad(format!("unknown tangent tag {tag}"))),
+        };
+        if r.at != r.bytes.len() {
+            return Err(bad(format!("{} bytes after the end", r.bytes.len() - r.at)));
+        }
         Ok(Arc::new(RveSnapshot {
             state,
             stress: Matrix3::from_column_slice(&values[..9]),
             energy: values[9],
-            tangent: Tangent::from_column_slice(&values[10..]),
+            tangent,
             fingerprint: self.fingerprint,
             names: rve.effect_names(),
         }))

@@ -106,6 +106,45 @@ fn restore_then_step_reproduces_outputs_bit_for_bit() {
     assert!(restore(&mut m, &truncated).is_err());
 }
 
+/// The tangent is computed when first asked for: a step of a point that was never asked keeps
+/// its start and replays itself on request. The replayed tangent — also from a snapshot's
+/// bytes, in another instance — is bitwise the one a point asked before its steps (which chains
+/// as it goes) reports, and asking changes neither the state nor P.
+#[test]
+fn a_tangent_asked_for_late_is_bitwise_the_eager_one() {
+    let mut f2 = f1();
+    f2[(2, 2)] = 1.03;
+    let steps = [(f1(), 0.0, 0.1), (f2, 0.1, 0.15)];
+    let mut eager = point();
+    eager.tangent().unwrap();
+    let mut lazy = point();
+    for (f, t, h) in &steps {
+        eager.do_step(f, *t, *h).unwrap();
+        lazy.do_step(f, *t, *h).unwrap();
+    }
+    let a = eager.tangent().unwrap();
+    let bytes = save(&lazy);
+    let p = lazy.stress_pk1();
+    assert_eq!(lazy.tangent().unwrap(), a);
+    assert_eq!(lazy.stress_pk1(), p);
+    assert!(
+        save(&lazy).len() < bytes.len(),
+        "a known tangent replaces the replay's start state"
+    );
+    let mut other = point();
+    restore(&mut other, &bytes).unwrap();
+    assert_eq!(other.tangent().unwrap(), a);
+    assert_eq!(other.stress_pk1(), p);
+    // A forged replay input (F₁₁ of the replayed step: after the magic, the state, P, W and the
+    // tangent's tag) is refused like any other state field.
+    let state_len = u64::from_le_bytes(bytes[8..16].try_into().unwrap()) as usize;
+    let f_at = 16 + state_len + 80 + 8;
+    let mut forged = bytes.clone();
+    forged[f_at..f_at + 8].copy_from_slice(&f64::NAN.to_le_bytes());
+    assert!(restore(&mut other, &forged).is_err());
+    assert_eq!(other.tangent().unwrap(), a);
+}
+
 #[test]
 fn tangent_matches_rollback_finite_differences() {
     let mut m = point();
@@ -235,8 +274,9 @@ fn a_step_needing_unbounded_internal_steps_is_refused_with_the_state_intact() {
         } else {
             quasi_static()
         };
-        let before = save(&m);
+        // Asked for first: the snapshot then holds the tangent itself, not how to compute it.
         let (p, a) = (m.stress_pk1(), m.tangent().unwrap());
+        let before = save(&m);
         let t = std::time::Instant::now();
         let err = m.do_step(&f1(), 0.0, h).unwrap_err().to_string();
         assert!(t.elapsed().as_secs_f64() < 5.0, "took {:?}", t.elapsed());

@@ -317,6 +317,16 @@ fn the_material_point_rolls_back_bit_for_bit_with_cells_and_its_tangent_is_the_s
     let f2 = Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.002);
     m.do_step(&f2, 4.0, 1.0).unwrap();
     let (p, out, a) = (m.stress_pk1(), m.outputs(), m.tangent().unwrap());
+    // Asked for late (replayed: no host had asked before), the tangent is bitwise that of a
+    // point asked before its first step (which chained as it went).
+    let mut eager = RveMaterialPoint::new(Simulation::new(scene(&text), &g).unwrap()).unwrap();
+    eager.tangent().unwrap();
+    for k in 0..4 {
+        eager.do_step(&f1, k as f64, 1.0).unwrap();
+    }
+    eager.do_step(&f2, 4.0, 1.0).unwrap();
+    assert_eq!(eager.tangent().unwrap(), a);
+    assert_eq!((eager.stress_pk1(), eager.outputs()), (p, out.clone()));
     m.restore(saved.as_ref()).unwrap();
     m.do_step(&f2, 4.0, 1.0).unwrap();
     assert_eq!((m.stress_pk1(), m.outputs()), (p, out.clone()));
