@@ -14,6 +14,8 @@
 //! comparable size in these units; the relative tolerances make the criteria scale-free for
 //! the verification problems whose units differ.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 use crate::assembly::BlockPattern;
@@ -109,7 +111,14 @@ pub struct NewtonConfig {
     pub linear_solver: LinearSolverConfig,
     /// Keep a record of every iteration in the report.
     pub log_iterations: bool,
+    /// Checked once per iteration: when set (Ctrl-C), the solve stops at once with
+    /// [`NewtonError::NotConverged`] (reason [`CANCELLED`]) and the state at the last converged
+    /// point, instead of finishing a step that may take minutes.
+    pub cancel: Option<Arc<AtomicBool>>,
 }
+
+/// The reason of the error of a solve stopped through [`NewtonConfig::cancel`].
+pub const CANCELLED: &str = "cancelled (Ctrl-C)";
 
 impl Default for NewtonConfig {
     fn default() -> Self {
@@ -136,6 +145,7 @@ impl Default for NewtonConfig {
                 ..LinearSolverConfig::default()
             },
             log_iterations: true,
+            cancel: None,
         }
     }
 }
@@ -409,7 +419,7 @@ impl NewtonSolver {
                     report.cut_reasons.push((target, reason.clone()));
                     easy_successes = 0;
                     step = this_step * 0.5;
-                    if step < min_step {
+                    if step < min_step || reason == CANCELLED {
                         return Err(not_converged(
                             lambda_start,
                             lambda_end,
@@ -464,6 +474,16 @@ impl NewtonSolver {
         let mut have_tangent_at_state = false;
         let mut energy = 0.0;
         for iteration in 0..=cfg.max_iterations {
+            if cfg
+                .cancel
+                .as_ref()
+                .is_some_and(|c| c.load(Ordering::Relaxed))
+            {
+                return StepOutcome::Failed {
+                    residual_norm: f64::NAN,
+                    reason: CANCELLED.into(),
+                };
+            }
             if !have_tangent_at_state {
                 let t0 = Instant::now();
                 match problem.evaluate(state, lambda1, &mut self.residual, Some(&mut self.tangent))

@@ -269,3 +269,166 @@ fn absurd_stretches_are_refused_at_once_with_the_state_intact() {
     let f = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 1.1));
     s.advance(&f, 1.0, 1.0).unwrap();
 }
+
+/// A cantilever under a tip load whose residual can be poisoned: within each step attempt, from
+/// its evaluation `from` on, it is NaN (`Poison::NaN`) or 10²⁰ times too large
+/// (`Poison::Diverge`: the iterates of every attempt blow up). Counts evaluations.
+mod poisoned {
+    use homeostat::assembly::BlockPattern;
+    use homeostat::beam::{BeamSection, Interpolation};
+    use homeostat::newton::{NonlinearProblem, ProblemError};
+    use homeostat::structure::{BeamState, BeamStructure, StructureBuilder};
+    use nalgebra::Vector3;
+
+    #[derive(Clone, Copy, PartialEq)]
+    pub enum Poison {
+        NaN,
+        Diverge,
+    }
+
+    pub struct Poisoned {
+        pub inner: BeamStructure,
+        pub poison: Poison,
+        pub from: usize,
+        pub evaluations: usize,
+        in_attempt: usize,
+    }
+
+    pub fn cantilever(poison: Poison, from: usize) -> Poisoned {
+        let mut b = StructureBuilder::new();
+        let sec = b.add_section(BeamSection::collagen());
+        let nodes = b.add_straight_beam(
+            Vector3::zeros(),
+            Vector3::new(5.0, 0.0, 0.0),
+            4,
+            Interpolation::Quadratic,
+            sec,
+        );
+        b.clamp(nodes[0]);
+        b.load(
+            *nodes.last().unwrap(),
+            Vector3::new(0.0, 5.0, 0.0),
+            Vector3::zeros(),
+        );
+        Poisoned {
+            inner: b.build().unwrap(),
+            poison,
+            from,
+            evaluations: 0,
+            in_attempt: 0,
+        }
+    }
+
+    impl NonlinearProblem for Poisoned {
+        type State = BeamState;
+        fn pattern(&self) -> &BlockPattern {
+            self.inner.pattern()
+        }
+        fn begin_step(&mut self, state: &mut BeamState, lambda0: f64, lambda1: f64) {
+            self.in_attempt = 0;
+            self.inner.begin_step(state, lambda0, lambda1)
+        }
+        fn evaluate(
+            &mut self,
+            state: &BeamState,
+            lambda: f64,
+            residual: &mut [f64],
+            tangent: Option<&mut [f64]>,
+        ) -> Result<f64, ProblemError> {
+            let e = self.inner.evaluate(state, lambda, residual, tangent)?;
+            self.evaluations += 1;
+            self.in_attempt += 1;
+            if self.in_attempt > self.from {
+                match self.poison {
+                    Poison::NaN => residual[residual.len() - 1] = f64::NAN,
+                    Poison::Diverge => residual.iter_mut().for_each(|r| *r *= 1e20),
+                }
+            }
+            Ok(e)
+        }
+        fn apply_increment(&self, state: &mut BeamState, du: &[f64]) {
+            self.inner.apply_increment(state, du)
+        }
+    }
+}
+
+/// Newton gives up on a non-finite or diverging iterate at once: no linear solve after a NaN
+/// residual, and no second solve after an iterate whose residual is 10⁹ times the step's start;
+/// the step is then cut (min_step_fraction 1e-6 allows 20 cuts) and each attempt fails the same
+/// way, so the solve ends after one solve per attempt at most (never max_iterations = 25), with
+/// the state at the last converged point.
+#[test]
+fn newton_gives_up_at_once_on_non_finite_or_diverging_iterates() {
+    use homeostat::newton::{NewtonError, NewtonSolver};
+    use poisoned::{cantilever, Poison};
+    for (poison, from, reason) in [
+        (Poison::NaN, 0, "non-finite residual"),
+        (Poison::Diverge, 1, "residual diverged"),
+    ] {
+        let mut p = cantilever(poison, from);
+        let mut state = p.inner.initial_state();
+        let before = state.clone();
+        let mut solver = NewtonSolver::new(NewtonConfig::default());
+        let err = solver.solve_path(&mut p, &mut state, 0.0, 1.0).unwrap_err();
+        let NewtonError::NotConverged {
+            reason: r, report, ..
+        } = err
+        else {
+            panic!("expected NotConverged")
+        };
+        assert!(r.contains(reason), "{r}");
+        let attempts = report.step_cuts;
+        assert!((19..=21).contains(&attempts), "{attempts} attempts");
+        let solves_per_attempt = if poison == Poison::NaN { 0 } else { 1 };
+        assert_eq!(
+            report.iterations,
+            solves_per_attempt * attempts,
+            "{report:?}"
+        );
+        if poison == Poison::NaN {
+            assert_eq!(p.evaluations, attempts, "one evaluation per attempt");
+        }
+        assert_eq!(
+            state.positions, before.positions,
+            "state at the last converged point"
+        );
+    }
+}
+
+/// A solve whose cancellation flag is set stops at the next iteration without cutting, with
+/// the state at the last converged point (Ctrl-C inside a long step).
+#[test]
+fn a_cancelled_newton_solve_stops_at_the_next_iteration() {
+    use homeostat::newton::{NewtonError, NewtonSolver, CANCELLED};
+    use std::sync::atomic::AtomicBool;
+    use std::sync::Arc;
+    let mut p = poisoned::cantilever(poisoned::Poison::NaN, usize::MAX); // never poisoned
+    let mut state = p.inner.initial_state();
+    let before = state.clone();
+    let flag = Arc::new(AtomicBool::new(true));
+    let mut solver = NewtonSolver::new(NewtonConfig {
+        cancel: Some(flag.clone()),
+        initial_steps: 4,
+        ..NewtonConfig::default()
+    });
+    let err = solver.solve_path(&mut p, &mut state, 0.0, 1.0).unwrap_err();
+    let NewtonError::NotConverged {
+        reason,
+        report,
+        lambda_reached,
+        ..
+    } = err
+    else {
+        panic!("expected NotConverged")
+    };
+    assert_eq!(reason, CANCELLED);
+    assert_eq!(
+        (report.iterations, report.steps, lambda_reached),
+        (0, 0, 0.0)
+    );
+    assert_eq!(p.evaluations, 0, "stopped before the first evaluation");
+    assert_eq!(state.positions, before.positions);
+    // Unset, the same solve converges (the flag is the only difference).
+    flag.store(false, std::sync::atomic::Ordering::Relaxed);
+    solver.solve_path(&mut p, &mut state, 0.0, 1.0).unwrap();
+}
