@@ -1019,7 +1019,12 @@ impl Scene {
     /// the key.
     pub fn from_file(path: impl AsRef<std::path::Path>) -> Result<Scene, SceneError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
+        let text = crate::text_input::read_to_string_limited(
+            path,
+            crate::text_input::MAX_TEXT_INPUT_BYTES,
+            "scene files",
+        )
+        .map_err(|source| SceneError::Io {
             path: path.to_path_buf(),
             source,
         })?;
@@ -1113,6 +1118,28 @@ impl Scene {
         positive(&["solver", "time_step"], s.time_step, "s")?;
         if let Some(t) = s.stop_time {
             positive(&["solver", "stop_time"], t, "s")?;
+        }
+        // A run of 1e300 s would step for ever without a word: bound the internal steps up front.
+        let steps = (self.stop_time() / s.time_step - 1e-9).ceil();
+        let cap = crate::control::MAX_INTERNAL_STEPS;
+        if !(steps <= cap as f64) {
+            let (path, what) = match (s.stop_time, &self.protocol) {
+                (Some(_), _) => (vec![key("solver"), key("stop_time")], "solver.stop_time"),
+                (None, Protocol::Table { times, .. }) => (
+                    vec![key("protocol"), key("times"), Seg::Index(times.len() - 1)],
+                    "the table's last time",
+                ),
+                (None, _) => (vec![key("protocol"), key("duration")], "protocol.duration"),
+            };
+            return Err(Problem::at(
+                path,
+                format!(
+                    "{what} = {:e} s at solver.time_step = {:e} s asks for {steps:.3e} internal steps; \
+                     at most {cap} are allowed (raise solver.time_step or shorten the run)",
+                    self.stop_time(),
+                    s.time_step
+                ),
+            ));
         }
         positive(
             &["solver", "residual_tolerance"],

@@ -10,11 +10,12 @@
 
 use std::io::Write;
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 
 use anyhow::{anyhow, bail, Context, Result};
 use clap::Parser;
 use homeostat::host::description::BaseType;
-use homeostat::host::{Fmu, ModelDescription, ScalarVariable};
+use homeostat::host::{Fmu, ModelDescription, ScalarVariable, UnpackLimits};
 
 /// Run an FMI 2.0 co-simulation FMU and print its outputs as CSV.
 #[derive(Parser, Debug)]
@@ -48,6 +49,12 @@ struct Args {
     /// Turn on the FMU's debug logging (messages go to stderr).
     #[arg(long)]
     log: bool,
+    /// Refuse an FMU whose files unpack to more than this many bytes (a zip bomb).
+    #[arg(long, value_name = "BYTES", default_value_t = UnpackLimits::default().max_total_bytes)]
+    max_unpacked_bytes: u64,
+    /// Refuse an archive entry over 1 MiB that expands more than this many times (a zip bomb).
+    #[arg(long, value_name = "RATIO", default_value_t = UnpackLimits::default().max_ratio)]
+    max_unpack_ratio: f64,
 }
 
 enum Inputs {
@@ -95,54 +102,75 @@ fn real_input(md: &ModelDescription, name: &str) -> Result<u32> {
     Ok(v.value_reference)
 }
 
+/// Reads the `--input` table: bounded in size, every value finite, the times strictly
+/// increasing; an error names the file, the line and the column.
 fn read_table(md: &ModelDescription, path: &PathBuf) -> Result<Inputs> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let file = path.display();
+    let text = homeostat::text_input::read_to_string_limited(
+        path,
+        homeostat::text_input::MAX_TEXT_INPUT_BYTES,
+        "input tables",
+    )
+    .with_context(|| format!("reading {file}"))?;
+    // (1-based line number, line), blank and comment lines skipped.
     let mut lines = text
         .lines()
-        .filter(|l| !l.trim().is_empty() && !l.starts_with('#'));
+        .enumerate()
+        .map(|(k, l)| (k + 1, l))
+        .filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
     // Names like F[1,1] contain commas: split outside brackets (quotes are optional).
-    let header: Vec<String> = split_names(
-        lines
-            .next()
-            .ok_or_else(|| anyhow!("{} is empty", path.display()))?,
-    )
-    .into_iter()
-    .map(|s| s.trim_matches('"').to_string())
-    .collect();
+    let (_, first) = lines.next().ok_or_else(|| anyhow!("{file} is empty"))?;
+    let header: Vec<String> = split_names(first)
+        .into_iter()
+        .map(|s| s.trim_matches('"').to_string())
+        .collect();
     if header.first().map(String::as_str) != Some("time") {
-        bail!("the first column of {} must be `time`", path.display());
+        bail!("the first column of {file} must be `time`");
     }
     let vrs = header[1..]
         .iter()
         .map(|n| real_input(md, n))
         .collect::<Result<Vec<_>>>()?;
     let (mut times, mut rows) = (Vec::new(), Vec::new());
-    for (k, line) in lines.enumerate() {
-        let vals = line
-            .split(',')
-            .map(|s| s.trim().parse::<f64>())
-            .collect::<Result<Vec<_>, _>>()
-            .with_context(|| format!("{} data row {}", path.display(), k + 1))?;
+    for (line_no, line) in lines {
+        let mut vals = Vec::with_capacity(header.len());
+        for (col, cell) in line.split(',').enumerate() {
+            let at = || {
+                format!(
+                    "{file}:{line_no}, column {} ({})",
+                    col + 1,
+                    header.get(col).map_or("beyond the header", String::as_str)
+                )
+            };
+            let v = cell
+                .trim()
+                .parse::<f64>()
+                .with_context(|| format!("{}: {:?} is not a number", at(), cell.trim()))?;
+            if !v.is_finite() {
+                bail!("{}: {v} is not a finite number", at());
+            }
+            vals.push(v);
+        }
         if vals.len() != header.len() {
             bail!(
-                "{} data row {} has {} columns, the header {}",
-                path.display(),
-                k + 1,
+                "{file}:{line_no} has {} columns, the header {}",
                 vals.len(),
                 header.len()
             );
         }
         if let Some(&last) = times.last() {
-            if vals[0] < last {
-                bail!("{}: time must not decrease (row {})", path.display(), k + 1);
+            if !(vals[0] > last) {
+                bail!(
+                    "{file}:{line_no}, column 1 (time): times must increase, {} follows {last}",
+                    vals[0]
+                );
             }
         }
         times.push(vals[0]);
         rows.push(vals[1..].to_vec());
     }
     if times.is_empty() {
-        bail!("{} has no data rows", path.display());
+        bail!("{file} has no data rows");
     }
     Ok(Inputs::Table { vrs, times, rows })
 }
@@ -183,9 +211,46 @@ impl Inputs {
     }
 }
 
-fn main() -> Result<()> {
+/// Communication steps one run may ask for: beyond this (`--stop-time 1e300`, `--step 1e-300`)
+/// the request is a mistake that would run for ever without a word.
+const MAX_COMMUNICATION_STEPS: f64 = 1e7;
+
+fn main() {
     let args = Args::parse();
-    let fmu = Fmu::open(&args.fmu).with_context(|| format!("opening {}", args.fmu.display()))?;
+    if let Err(e) = run(args) {
+        // One line on stderr, the causes chained; never a stack backtrace (`{:?}` of an anyhow
+        // error prints one when RUST_BACKTRACE is set, and these are user errors).
+        eprintln!("fmu-run: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(args: Args) -> Result<()> {
+    // Ctrl-C removes the unpacked FMU (a 7 MB temporary directory) before exiting; an error or a
+    // panic removes it when `fmu` is dropped. SIGKILL cannot be caught: the next `Fmu::open`
+    // removes directories of processes that no longer exist.
+    let unpacked: Arc<Mutex<Option<PathBuf>>> = Arc::default();
+    {
+        let unpacked = unpacked.clone();
+        ctrlc::set_handler(move || {
+            if let Some(dir) = unpacked.lock().ok().and_then(|d| d.clone()) {
+                let _ = std::fs::remove_dir_all(dir);
+            }
+            eprintln!("fmu-run: interrupted");
+            std::process::exit(130);
+        })
+        .context("installing the Ctrl-C handler")?;
+    }
+    let limits = UnpackLimits {
+        max_total_bytes: args.max_unpacked_bytes,
+        max_ratio: args.max_unpack_ratio,
+    };
+    let fmu = Fmu::open_with_limits(&args.fmu, &limits, |dir| {
+        if let Ok(mut d) = unpacked.lock() {
+            *d = Some(dir.to_path_buf());
+        }
+    })
+    .with_context(|| format!("opening {}", args.fmu.display()))?;
     let md = &fmu.description;
 
     // Parameters, checked against the description before anything is instantiated.
@@ -211,11 +276,14 @@ fn main() -> Result<()> {
             let (a, b) = range
                 .split_once(':')
                 .ok_or_else(|| anyhow!("--ramp {spec:?}: expected FROM:TO"))?;
-            r.push((
-                real_input(md, name.trim())?,
-                a.trim().parse::<f64>()?,
-                b.trim().parse::<f64>()?,
-            ));
+            let end = |x: &str| -> Result<f64> {
+                match x.trim().parse::<f64>() {
+                    Ok(v) if v.is_finite() => Ok(v),
+                    Ok(v) => bail!("--ramp {spec:?}: {v} is not a finite number"),
+                    Err(e) => bail!("--ramp {spec:?}: {:?} is not a number ({e})", x.trim()),
+                }
+            };
+            r.push((real_input(md, name.trim())?, end(a)?, end(b)?));
         }
         Inputs::Ramps(r)
     } else {
@@ -248,8 +316,25 @@ fn main() -> Result<()> {
         .step
         .or(de.and_then(|d| d.step_size))
         .unwrap_or((stop - start) / 100.0);
-    if !(stop > start && step > 0.0) {
-        bail!("need stop time > start time and step > 0 (got {start}, {stop}, {step})");
+    if !(start.is_finite() && stop.is_finite() && stop > start && step > 0.0) {
+        bail!("need finite start and stop times, stop > start and step > 0 (got {start}, {stop}, {step})");
+    }
+    let steps = ((stop - start) / step - 1e-9).ceil().max(1.0);
+    if !(steps <= MAX_COMMUNICATION_STEPS) {
+        let n = |x: f64| {
+            if x == 0.0 || (1e-4..1e9).contains(&x.abs()) {
+                format!("{x}")
+            } else {
+                format!("{x:e}")
+            }
+        };
+        bail!(
+            "--stop-time {} with --step {} from {} asks for {steps:.3e} communication steps; \
+             at most {MAX_COMMUNICATION_STEPS:.0e} are allowed (raise --step or lower --stop-time)",
+            n(stop),
+            n(step),
+            n(start)
+        );
     }
 
     let mut slave = fmu.instantiate("fmu-run", args.log)?;
@@ -312,7 +397,7 @@ fn main() -> Result<()> {
         Ok(())
     };
     row(&mut slave, start, &mut out)?;
-    let n = ((stop - start) / step - 1e-9).ceil().max(1.0) as u64;
+    let n = steps as u64;
     for k in 0..n {
         let t = start + k as f64 * step;
         let h = if k + 1 == n { stop - t } else { step };

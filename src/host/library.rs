@@ -76,12 +76,76 @@ pub struct Fmi2Library {
     pub get_string_status: unsafe extern "C" fn(C, fmi2StatusKind, *mut fmi2String) -> fmi2Status,
 }
 
+/// An error with its causes: libloading's "dlopen failed" carries dlerror()'s reason (the
+/// loader's own words) as its source.
+fn chain(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        out.push_str(": ");
+        out.push_str(&c.to_string());
+        cause = c.source();
+    }
+    out
+}
+
+/// Checks that `path` is a whole 64-bit little-endian ELF file before it is handed to dlopen: the
+/// header, the program and section header tables, and every loadable segment lie within the
+/// file. dlopen maps a truncated file's segments beyond its end, and the first access to them
+/// kills the process with SIGBUS instead of returning an error.
+fn check_elf(path: &Path) -> Result<(), String> {
+    use std::io::Read;
+    let mut file = std::fs::File::open(path).map_err(|e| e.to_string())?;
+    let size = file.metadata().map_err(|e| e.to_string())?.len();
+    let mut bytes = Vec::new();
+    // The tables are read from the file, never beyond its size.
+    file.read_to_end(&mut bytes).map_err(|e| e.to_string())?;
+    let short = |what: &str| format!("not a complete shared library ({size} bytes; {what})");
+    if bytes.len() < 64 || &bytes[..4] != b"\x7fELF" {
+        return Err(short("no ELF header"));
+    }
+    if bytes[4] != 2 || bytes[5] != 1 {
+        return Err("not a 64-bit little-endian ELF file (binaries/linux64 needs one)".into());
+    }
+    let u16_at = |o: usize| u16::from_le_bytes([bytes[o], bytes[o + 1]]) as u64;
+    let u64_at = |o: usize| {
+        let mut b = [0u8; 8];
+        b.copy_from_slice(&bytes[o..o + 8]);
+        u64::from_le_bytes(b)
+    };
+    let within = |offset: u64, len: u64| offset.checked_add(len).is_some_and(|end| end <= size);
+    let (phoff, phentsize, phnum) = (u64_at(32), u16_at(54), u16_at(56));
+    let (shoff, shentsize, shnum) = (u64_at(40), u16_at(58), u16_at(60));
+    if phentsize < 56 || !within(phoff, phentsize * phnum) {
+        return Err(short("the program header table lies beyond the end"));
+    }
+    if shnum > 0 && !within(shoff, shentsize * shnum) {
+        return Err(short("the section header table lies beyond the end"));
+    }
+    for k in 0..phnum {
+        let h = (phoff + k * phentsize) as usize;
+        const PT_LOAD: u32 = 1;
+        let kind = u32::from_le_bytes([bytes[h], bytes[h + 1], bytes[h + 2], bytes[h + 3]]);
+        let (offset, filesz) = (u64_at(h + 8), u64_at(h + 32));
+        if kind == PT_LOAD && !within(offset, filesz) {
+            return Err(short(&format!(
+                "loadable segment {k} ends at byte {}",
+                offset.saturating_add(filesz)
+            )));
+        }
+    }
+    Ok(())
+}
+
 impl Fmi2Library {
     /// Loads `path` and resolves every function; the error lists all missing ones.
     pub fn load(path: &Path) -> Result<Self, HostError> {
-        // SAFETY: loading a shared library runs its initialisers; an FMU binary is trusted code.
-        let lib = unsafe { libloading::Library::new(path) }
+        check_elf(path)
             .map_err(|e| HostError::Library(format!("cannot load {}: {e}", path.display())))?;
+        // SAFETY: loading a shared library runs its initialisers; an FMU binary is trusted code.
+        let lib = unsafe { libloading::Library::new(path) }.map_err(|e| {
+            HostError::Library(format!("cannot load {}: {}", path.display(), chain(&e)))
+        })?;
         let missing: Vec<&str> = FUNCTION_NAMES
             .iter()
             .copied()

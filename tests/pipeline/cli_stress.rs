@@ -128,3 +128,48 @@ fn stress_command_rejects_bad_input_with_one_line() {
     assert!(!out.status.success());
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A billion load steps is refused at once by the argument parser, naming the option and the cap
+/// (it ran for days without a word); a user error carries no stack backtrace even with
+/// RUST_BACKTRACE=1.
+#[test]
+fn absurd_load_step_counts_are_refused_at_once_without_a_backtrace() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, _) = network_file(dir.path());
+    for (steps, code, needles) in [
+        ("1000000000", 2, vec!["--steps", "1000000000", "10000000"]),
+        ("0", 2, vec!["--steps", "from 1"]),
+    ] {
+        let t = std::time::Instant::now();
+        let out = Command::new(env!("CARGO_BIN_EXE_homeostat"))
+            .args(["stress", "--network"])
+            .arg(&path)
+            .args(["--F", "1 0 0 0 1 0 0 0 1.01", "--steps", steps])
+            .env("RUST_BACKTRACE", "1")
+            .output()
+            .unwrap();
+        assert!(t.elapsed().as_secs_f64() < 5.0);
+        assert_eq!(out.status.code(), Some(code), "--steps {steps}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        for n in needles {
+            assert!(err.contains(n), "{n:?} in {err}");
+        }
+    }
+    // A user error past the parser (a network file that is not one): one line, no backtrace.
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, "{").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_homeostat"))
+        .args(["stress", "--network"])
+        .arg(&bad)
+        .args(["--F", "1 0 0 0 1 0 0 0 1"])
+        .env("RUST_BACKTRACE", "1")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("bad.json") && !err.contains("acktrace"),
+        "{err}"
+    );
+}

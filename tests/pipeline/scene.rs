@@ -798,3 +798,47 @@ fn docs_cover_every_key() {
         );
     }
 }
+
+/// A run of 1e300 s asks for more internal steps than the cap: refused when the scene is read,
+/// naming the key, the count and the cap (it stepped for ever without a word).
+#[test]
+fn unbounded_runs_are_refused_naming_the_key_and_the_cap() {
+    assert_error(
+        "[solver]\ntime_step = 1.0\nstop_time = 1e300\n",
+        3,
+        "solver.stop_time",
+        "asks for 1.000e300 internal steps; at most 10000000",
+    );
+    assert_error(
+        "[protocol]\nkind = \"hold\"\nduration = 1e300\n",
+        3,
+        "protocol.duration",
+        "at most 10000000",
+    );
+    // At the cap itself the scene is accepted.
+    Scene::from_toml_str("[solver]\ntime_step = 1.0\nstop_time = 1e7\n", "test.toml").unwrap();
+}
+
+/// A scene path that is an endless file (`/dev/zero`) or a huge one is refused after reading at
+/// most 16 MiB, naming the path and the limit (it was read until memory ran out).
+#[test]
+fn an_endless_scene_file_is_refused_naming_the_limit() {
+    let t = std::time::Instant::now();
+    let err = Scene::from_file("/dev/zero").unwrap_err();
+    assert!(matches!(err, SceneError::Io { .. }));
+    let msg = err.to_string();
+    assert!(
+        msg.contains("/dev/zero") && msg.contains("larger than 16 MiB"),
+        "{msg}"
+    );
+    assert!(t.elapsed().as_secs_f64() < 10.0);
+    // A sparse file over the limit (nothing is written to disk).
+    let dir = tempfile::tempdir().unwrap();
+    let big = dir.path().join("big.toml");
+    std::fs::File::create(&big)
+        .unwrap()
+        .set_len(10 << 30)
+        .unwrap();
+    let msg = Scene::from_file(&big).unwrap_err().to_string();
+    assert!(msg.contains("big.toml") && msg.contains("16 MiB"), "{msg}");
+}

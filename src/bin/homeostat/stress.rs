@@ -6,7 +6,7 @@ use anyhow::{bail, Context};
 use nalgebra::Matrix3;
 
 use homeostat::beam::{BeamSection, Interpolation};
-use homeostat::control::RveSolver;
+use homeostat::control::{RveSolver, MAX_INTERNAL_STEPS};
 use homeostat::effects::Effects;
 use homeostat::model::{Discretisation, RveGeometry};
 use homeostat::network::Network;
@@ -22,8 +22,9 @@ pub struct Args {
     /// Deformation gradient, 9 numbers row-major: "F11 F12 F13 F21 F22 F23 F31 F32 F33".
     #[arg(long = "F", allow_hyphen_values = true)]
     f: String,
-    /// Load steps from the reference state to F (cut automatically when needed).
-    #[arg(long, default_value_t = 1)]
+    /// Load steps from the reference state to F (cut automatically when needed), at most
+    /// 10⁷ (`homeostat::control::MAX_INTERNAL_STEPS`).
+    #[arg(long, default_value_t = 1, value_parser = load_steps)]
     steps: usize,
     /// Beam elements per fiber.
     #[arg(long, default_value_t = 1)]
@@ -34,6 +35,18 @@ pub struct Args {
     /// Also print the consistent tangent dP/dF (81 numbers, row-major in (iJ, kL)).
     #[arg(long)]
     tangent: bool,
+}
+
+/// `--steps`: from 1 to [`MAX_INTERNAL_STEPS`] (a billion load steps would run for days without
+/// a word).
+fn load_steps(s: &str) -> Result<usize, String> {
+    let n: u64 = s.trim().parse().map_err(|e| format!("{e}"))?;
+    if n == 0 || n > MAX_INTERNAL_STEPS as u64 {
+        return Err(format!(
+            "{n} load steps asked for; give from 1 to {MAX_INTERNAL_STEPS} (the cap on steps)"
+        ));
+    }
+    Ok(n as usize)
 }
 
 fn parse_f(text: &str) -> anyhow::Result<Matrix3<f64>> {
@@ -58,9 +71,6 @@ fn row_major(m: &Matrix3<f64>) -> Vec<f64> {
 /// Runs the command: prints one JSON object on stdout, or fails with a one-line message.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let f = parse_f(&args.f)?;
-    if args.steps == 0 {
-        bail!("--steps must be at least 1");
-    }
     let interpolation = match args.element.as_str() {
         "quadratic" => Interpolation::Quadratic,
         "linear" => Interpolation::Linear,
