@@ -316,3 +316,117 @@ fn a_completed_run_is_not_overwritten_without_force() {
         series.iter().filter(|&&b| b == b'\n').count() - 1
     );
 }
+
+/// Every file under `dir` with its bytes (relative paths, sorted).
+fn tree(dir: &Path) -> Vec<(std::path::PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((
+                    p.strip_prefix(dir).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                ));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// `--force` over a completed run writes the new run beside it and swaps it in only on
+/// completion: a run that fails in step 1, or is killed, leaves every file of the completed run
+/// byte-identical; a run that completes replaces it and leaves no sibling behind.
+#[test]
+fn a_forced_run_that_fails_or_is_killed_leaves_the_completed_run_intact() {
+    let dir = tempfile::tempdir().unwrap();
+    write_network(dir.path());
+    let s = scene(dir.path(), 2.0, 1.0);
+    let out = dir.path().join("out");
+    let o = out.to_str().unwrap();
+    let r = homeostat(&["run", s.to_str().unwrap(), "-o", o, "--quiet"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let before = tree(&out);
+    assert!(
+        before.len() >= 8,
+        "{:?}",
+        before.iter().map(|f| &f.0).collect::<Vec<_>>()
+    );
+
+    // Fails in step 1: a shear of 1000 in one step is refused (principal stretch bound).
+    let failing = dir.path().join("failing.toml");
+    std::fs::write(
+        &failing,
+        "[rve]\nnetwork_file = \"net.json\"\n[protocol]\nkind = \"simple_shear\"\namount = 1e3\nduration = 1.0\n[solver]\ntime_step = 1.0\n",
+    )
+    .unwrap();
+    let r = homeostat(&[
+        "run",
+        failing.to_str().unwrap(),
+        "-o",
+        o,
+        "--quiet",
+        "--force",
+    ]);
+    assert_eq!(r.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        err.contains("stretch")
+            && err.contains("is untouched")
+            && err.contains(".out.homeostat-new-"),
+        "{err}"
+    );
+    assert!(
+        tree(&out) == before,
+        "a failed forced run changed the completed run"
+    );
+    // The failed run's outputs are kept beside it, where the message says.
+    let kept: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().contains(".out.homeostat-new-"))
+        .collect();
+    assert_eq!(kept.len(), 1, "{kept:?}");
+    assert!(err.contains(&*kept[0].to_string_lossy()), "{err}");
+    assert!(kept[0].join("checkpoint.bin").is_file());
+    std::fs::remove_dir_all(&kept[0]).unwrap();
+
+    // Killed (SIGKILL cannot be caught) in the middle of a long forced run.
+    let long = scene(dir.path(), 2000.0, 1.0);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_homeostat"))
+        .args(["run", long.to_str().unwrap(), "-o", o, "--quiet", "--force"])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let staging = dir
+        .path()
+        .join(format!(".out.homeostat-new-{}", child.id()));
+    let start = std::time::Instant::now();
+    while read_csv(staging.join("series.csv")).map_or(0, |r| r.len()) < 3 {
+        assert!(start.elapsed().as_secs() < 120, "the run made no progress");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(
+        tree(&out) == before,
+        "a killed forced run changed the completed run"
+    );
+    std::fs::remove_dir_all(&staging).unwrap();
+
+    // A forced run that completes replaces the previous one, and leaves no sibling.
+    let s3 = scene(dir.path(), 3.0, 1.0);
+    let r = homeostat(&["run", s3.to_str().unwrap(), "-o", o, "--quiet", "--force"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_eq!(read_csv(out.join("series.csv")).unwrap().len(), 4);
+    let left: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains("homeostat-"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+}

@@ -327,3 +327,31 @@ time_step = 1.0
         );
     }
 }
+
+/// Ctrl-C inside a step (the cancellation flag of the Newton settings, what `homeostat run`
+/// sets): the step stops at the next Newton iteration with an error naming the cancellation, the
+/// state is the last completed step's bit for bit, and the run goes on from there once cleared
+/// (reproducing the uncancelled run).
+#[test]
+fn a_cancelled_step_leaves_the_last_completed_state() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    let g = network();
+    let mut reference = Simulation::new(scene(UNIAXIAL), &g).unwrap();
+    reference.advance(2.0).unwrap();
+    let mut sim = Simulation::new(scene(UNIAXIAL), &g).unwrap();
+    let flag = Arc::new(AtomicBool::new(false));
+    sim.solver.newton_config().cancel = Some(flag.clone());
+    sim.step().unwrap();
+    let before = state_bits(&sim);
+    let checkpoint = sim.checkpoint().unwrap();
+    flag.store(true, Ordering::Relaxed);
+    let err = sim.step().unwrap_err().to_string();
+    assert!(err.contains(homeostat::newton::CANCELLED), "{err}");
+    assert_eq!(sim.step_index(), 1);
+    assert_eq!(state_bits(&sim), before);
+    assert_eq!(sim.checkpoint().unwrap(), checkpoint);
+    flag.store(false, Ordering::Relaxed);
+    sim.step().unwrap();
+    assert_eq!(state_bits(&sim), state_bits(&reference));
+}

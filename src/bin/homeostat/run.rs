@@ -1,7 +1,14 @@
 //! `homeostat run SCENE.toml -o DIR`: runs a scene with a progress bar and writes, into DIR,
 //! `scene.toml` (a copy), `network.json`, `series.csv`, `stress_time.png`,
 //! `stress_strain.png`, `vtk/rve_NNNNNN.vtu` + `rve.pvd`, and `checkpoint.bin`. Ctrl-C stops
-//! after the current internal step with a final checkpoint; `--resume` continues from it.
+//! at the next Newton iteration (inside a long step too) and checkpoints the last completed
+//! step; `--resume` continues from it.
+//!
+//! `--force` into the directory of a previous run writes the new run beside it (a sibling
+//! `.DIR.homeostat-new-PID`) and swaps it in only when the run completes: a run that fails,
+//! is interrupted or is killed leaves the previous run's files byte-identical (the new run's
+//! outputs stay in the sibling, named in the message; a killed run's sibling is left behind,
+//! since SIGKILL cannot be caught).
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -103,22 +110,126 @@ fn driven_component(p: &Protocol) -> Option<(usize, usize)> {
     }
 }
 
+/// How a run into its directory ended (errors other than a failed step are `Err`).
+enum Outcome {
+    /// The run reached its stop time (or `--until`).
+    Completed,
+    /// An internal step failed: the error, the state of the last converged step saved.
+    Failed(anyhow::Error, f64),
+    /// Ctrl-C: stopped, the last completed step (at this time, s) checkpointed.
+    Interrupted(f64),
+}
+
+/// A sibling of `dir` in the same parent (so that a rename is a move within one file system),
+/// named for this process: `.NAME.homeostat-WHAT-PID`.
+fn sibling(dir: &Path, what: &str) -> PathBuf {
+    let name = dir
+        .file_name()
+        .map_or_else(|| "output".into(), |n| n.to_string_lossy().into_owned());
+    let parent = dir
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    parent.join(format!(".{name}.homeostat-{what}-{}", std::process::id()))
+}
+
+/// Replaces `dir` (a previous run) by `new` (the completed run): two renames in one parent,
+/// the old run deleted last. Killed between the renames, both runs are still on disk.
+fn swap_in(new: &Path, dir: &Path) -> anyhow::Result<()> {
+    let old = sibling(dir, "old");
+    std::fs::rename(dir, &old)
+        .with_context(|| format!("moving the previous run {} aside", dir.display()))?;
+    if let Err(e) = std::fs::rename(new, dir) {
+        let _ = std::fs::rename(&old, dir);
+        return Err(e).with_context(|| {
+            format!(
+                "moving the new run {} to {} (the previous run is back in place)",
+                new.display(),
+                dir.display()
+            )
+        });
+    }
+    std::fs::remove_dir_all(&old)
+        .with_context(|| format!("removing the previous run, moved to {}", old.display()))
+}
+
 /// Runs the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let scene = Scene::from_file(&args.scene)?;
-    let dir = &args.output;
+    let dir = args.output.clone();
+    let non_empty = std::fs::read_dir(&dir).is_ok_and(|mut e| e.next().is_some());
     // Never overwrite a previous run's results by accident.
-    if !args.resume && !args.force {
-        if let Ok(mut entries) = std::fs::read_dir(dir) {
-            if entries.next().is_some() {
-                anyhow::bail!(
-                    "the output directory {} is not empty (a previous run?): continue it with \
-                     --resume, replace it with --force, or choose another -o",
-                    dir.display()
+    if non_empty && !args.resume && !args.force {
+        anyhow::bail!(
+            "the output directory {} is not empty (a previous run?): continue it with \
+             --resume, replace it with --force, or choose another -o",
+            dir.display()
+        );
+    }
+    // --force over a previous run: write beside it, swap in on completion only.
+    let staged = non_empty && args.force;
+    let work = if staged {
+        let w = sibling(&dir, "new");
+        if w.exists() {
+            std::fs::remove_dir_all(&w).with_context(|| format!("removing {}", w.display()))?;
+        }
+        w
+    } else {
+        dir.clone()
+    };
+    let outcome = match run_in(&args, &scene, &work) {
+        Ok(o) => o,
+        Err(e) if staged => {
+            let _ = std::fs::remove_dir_all(&work);
+            return Err(e.context(format!(
+                "the previous run in {} is untouched",
+                dir.display()
+            )));
+        }
+        Err(e) => return Err(e),
+    };
+    let kept = |what: &str| {
+        format!(
+            "{what}; the previous run in {} is untouched, this run's outputs are in {}",
+            dir.display(),
+            work.display()
+        )
+    };
+    match outcome {
+        Outcome::Completed => {
+            if staged {
+                swap_in(&work, &dir)?;
+            }
+            println!("{}", dir.display());
+            Ok(())
+        }
+        Outcome::Failed(e, t) if staged => bail!(kept(&format!("{e} (state at t = {t} s saved)"))),
+        Outcome::Failed(e, t) => bail!(
+            "{e} (state at t = {t} s saved in {})",
+            work.join(CHECKPOINT).display()
+        ),
+        Outcome::Interrupted(t) => {
+            if staged {
+                eprintln!(
+                    "{}",
+                    kept(&format!(
+                        "interrupted at t = {t} s (continue with --resume -o {})",
+                        work.display()
+                    ))
+                );
+            } else {
+                eprintln!(
+                    "interrupted: checkpoint at t = {t} s in {}; continue with --resume",
+                    work.join(CHECKPOINT).display()
                 );
             }
+            std::process::exit(130);
         }
     }
+}
+
+/// Runs the scene with its outputs in `dir`.
+fn run_in(args: &Args, scene: &Scene, dir: &Path) -> anyhow::Result<Outcome> {
     std::fs::create_dir_all(dir.join("vtk"))
         .with_context(|| format!("creating {}", dir.display()))?;
     let start = Instant::now();
@@ -143,7 +254,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 b.set_message(format!("{:?}, energy {:.3e}", p.phase, p.energy));
             }
         };
-        let net = scene_network(&scene, &scene_dir(&args.scene), Some(&progress))?;
+        let net = scene_network(scene, &scene_dir(&args.scene), Some(&progress))?;
         if let Some(b) = &bar {
             b.finish_and_clear();
         }
@@ -165,7 +276,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .collect();
     let (mut csv, mut pvds) = if args.resume {
         let c = Checkpoint::read(&dir.join(CHECKPOINT))?;
-        if c.scene != scene {
+        if c.scene != *scene {
             bail!(
                 "{} differs from the scene of the checkpoint in {}",
                 args.scene.display(),
@@ -202,16 +313,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let interrupted = Arc::new(AtomicBool::new(false));
     {
         let flag = interrupted.clone();
-        // First Ctrl-C: finish the current internal step, checkpoint, exit. Second: exit now.
+        // First Ctrl-C: stop at the next Newton iteration (a step can take minutes), keep the
+        // state of the last completed step, checkpoint, exit. Second: exit now.
         ctrlc::set_handler(move || {
             if flag.swap(true, Ordering::SeqCst) {
                 eprintln!("second Ctrl-C: exiting without a checkpoint of the current step");
                 std::process::exit(130);
             }
-            eprintln!("Ctrl-C: stopping after the current step (again to exit at once)");
+            eprintln!(
+                "Ctrl-C: stopping at the next Newton iteration; the last completed step is \
+                 checkpointed (again to exit at once)"
+            );
         })
         .context("installing the Ctrl-C handler")?;
     }
+    sim.solver.newton_config().cancel = Some(interrupted.clone());
     let stop = args
         .until
         .map_or(sim.stop_time(), |u| u.min(sim.stop_time()));
@@ -236,6 +352,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 newton += r.newton_iterations;
                 cuts += r.step_cuts;
             }
+            // Stopped by Ctrl-C inside the step: the state is the last completed step's.
+            Err(_) if interrupted.load(Ordering::SeqCst) => break,
             Err(e) => {
                 failure = Some(e);
                 break;
@@ -295,21 +413,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         c.steps, sim.time(), start.elapsed().as_secs_f64(), c.newton_iterations, c.mixed_iterations, c.step_cuts,
         c.assembly_seconds, c.factor_seconds, c.solve_seconds
     );
-    if let Some(e) = failure {
-        bail!(
-            "{e} (state at t = {} s saved in {})",
-            sim.time(),
-            dir.join(CHECKPOINT).display()
-        );
-    }
-    if interrupted.load(Ordering::SeqCst) {
-        eprintln!(
-            "interrupted: checkpoint at t = {} s in {}; continue with --resume",
-            sim.time(),
-            dir.join(CHECKPOINT).display()
-        );
-        std::process::exit(130);
-    }
-    println!("{}", dir.display());
-    Ok(())
+    Ok(match failure {
+        Some(e) => Outcome::Failed(e.into(), sim.time()),
+        None if interrupted.load(Ordering::SeqCst) => Outcome::Interrupted(sim.time()),
+        None => Outcome::Completed,
+    })
 }
