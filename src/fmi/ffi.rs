@@ -610,6 +610,11 @@ pub unsafe extern "C" fn fmi2FreeFMUstate(
     FMUstate: *mut fmi2FMUstate,
 ) -> fmi2Status {
     guarded(c, "fmi2FreeFMUstate", |comp| {
+        // FMI 2.0 §4.2.4: not in the fatal state (no call but fmi2FreeInstance is).
+        let s = comp.instance.check_state_functions("fmi2FreeFMUstate");
+        if s != Status::Ok {
+            return s;
+        }
         if FMUstate.is_null() {
             return null_arg(comp, "fmi2FreeFMUstate", "FMUstate");
         }
@@ -959,6 +964,10 @@ pub const FUNCTION_NAMES: [&str; 34] = [
     "fmi2GetBooleanStatus",
     "fmi2GetStringStatus",
 ];
+
+#[cfg(test)]
+#[path = "state_table_tests.rs"]
+mod state_table_tests;
 
 #[cfg(test)]
 mod tests {

@@ -818,6 +818,30 @@ impl Instance {
         let Some(model) = self.model.as_mut() else {
             return self.enter_error("fmi2DoStep: no model (internal inconsistency)");
         };
+        // A step whose outputs are refused (stresses that overflow for a finite F) must not
+        // leave the model at the rejected F: its tangent would then be returned with fmi2OK by
+        // fmi2GetDirectionalDerivative, which FMI 2.0 allows in the error state. The snapshot is
+        // an in-memory copy (0.2 ms at 100 µm, against tens of ms for a step).
+        let before = model.snapshot();
+        let status = self.take_step(f, t, h);
+        if self.mode == Mode::Error {
+            if let Some(model) = self.model.as_mut() {
+                if let Err(e) = model.restore(before.as_ref()) {
+                    self.log(
+                        Status::Error,
+                        &format!("fmi2DoStep: the model could not be put back to its last accepted state: {e}"),
+                    );
+                }
+            }
+        }
+        status
+    }
+
+    /// The model's step and the outputs it produced (fmi2DoStep after its argument checks).
+    fn take_step(&mut self, f: Matrix3<f64>, t: f64, h: f64) -> Status {
+        let Some(model) = self.model.as_mut() else {
+            return self.enter_error("fmi2DoStep: no model (internal inconsistency)");
+        };
         match model.do_step(&f, t, h) {
             Ok(info) => match self.read_outputs(f, info) {
                 Ok(o) => {
@@ -1498,6 +1522,64 @@ mod tests {
         let mut p2 = [0.0];
         i.get_real(&[vr("P[1,1]")], &mut p2);
         assert_eq!(p[0].to_bits(), p2[0].to_bits());
+    }
+
+    /// A finite F whose stresses overflow: fmi2DoStep returns fmi2Error and the model keeps the
+    /// last accepted F, so that fmi2GetDirectionalDerivative (allowed in the error state) returns
+    /// the accepted step's tangent, not the rejected F's (it returned the latter with fmi2OK).
+    #[test]
+    fn a_step_whose_stresses_overflow_leaves_the_tangent_of_the_accepted_step() {
+        let log: Log = Default::default();
+        let mut i = Instance::instantiate(&args(GUID), sink(&log), resolver).unwrap();
+        i.set_string(&[vr("model")], &["neo-hookean".into()]);
+        i.set_real(
+            &[vr("neo_hookean.mu"), vr("neo_hookean.lambda")],
+            &[1e307, 1.0],
+        );
+        i.setup_experiment(None, 0.0, None);
+        i.enter_initialization_mode();
+        assert_eq!(i.exit_initialization_mode(), Status::Ok);
+        let (f11, p11) = (vr("F[1,1]"), vr("P[1,1]"));
+        i.set_real(&[f11], &[1.1]);
+        assert_eq!(i.do_step(0.0, 1.0), Status::Ok);
+        let mut accepted = [0.0; 2];
+        assert_eq!(
+            i.directional_derivative(&[p11, vr("sigma[1,1]")], &[f11], &[1.0], &mut accepted),
+            Status::Ok
+        );
+        // The analytic A_1111 = μ (1 + F⁻²) + λ (1 − ln J) F⁻² at F = diag(1.1, 1, 1).
+        let expected = 1e307 * (1.0 + 1.0 / 1.21) + (1.0 - 1.1f64.ln()) / 1.21;
+        assert!(
+            (accepted[0] - expected).abs() < 1e-12 * expected,
+            "{accepted:?}"
+        );
+        let mut p = [0.0];
+        i.get_real(&[p11], &mut p);
+
+        i.set_real(&[f11], &[50.0]); // P11 ≈ 50 μ overflows
+        assert_eq!(i.do_step(1.0, 1.0), Status::Error);
+        assert_eq!(i.mode(), Mode::Error);
+        assert!(log
+            .lock()
+            .unwrap()
+            .iter()
+            .any(|(_, _, m)| m.contains("non-finite stresses")));
+        let mut after = [0.0; 2];
+        let st = i.directional_derivative(&[p11, vr("sigma[1,1]")], &[f11], &[1.0], &mut after);
+        assert_eq!(
+            st,
+            Status::Ok,
+            "allowed in the error state (FMI 2.0 §4.2.4)"
+        );
+        assert_eq!(
+            after.map(f64::to_bits),
+            accepted.map(f64::to_bits),
+            "the tangent is the accepted step's"
+        );
+        let mut p_after = [0.0];
+        i.get_real(&[p11], &mut p_after);
+        assert_eq!(p_after[0].to_bits(), p[0].to_bits());
+        assert_eq!(i.time(), 1.0);
     }
 
     #[test]
