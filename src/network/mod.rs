@@ -165,6 +165,33 @@ impl GeneratorConfig {
         }
         self.valency.check()?;
         let n = self.seeds();
+        if n < 8 && self.voronoi_seeds.is_none() {
+            // The seed count grows with the volume: the smallest box of these proportions.
+            let scaled = |s: f64| {
+                let mut c = self.clone();
+                c.box_size = self.box_size.map(|l| l * s);
+                c.seeds()
+            };
+            let (mut lo, mut hi) = (1.0, 2.0);
+            while scaled(hi) < 8 && hi < 1e6 {
+                hi *= 2.0;
+            }
+            for _ in 0..60 {
+                let mid = 0.5 * (lo + hi);
+                if scaled(mid) < 8 {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            let edges = self.box_size.map(|l| (l * hi * 10.0).ceil() / 10.0);
+            return Err(NetworkError::Config(format!(
+                "{n} Voronoi seeds from {:.4} mg/ml in a {:?} µm box; the generator needs at least 8: \
+                 at this concentration the box must be at least {edges:?} µm (raise the edge length \
+                 or the concentration)",
+                self.concentration_mg_per_ml, self.box_size
+            )));
+        }
         if !(8..=50_000_000).contains(&n) {
             return Err(NetworkError::Config(format!(
                 "{n} Voronoi seeds (from {:.4} mg/ml in {:?} µm): need 8 ..= 5e7",

@@ -278,28 +278,49 @@ pub fn adjust_valency_with(
     }
     jobs.extend(std::iter::repeat_n(1, (c5 - fives_from_hubs) / 2));
     let kept = fibers.len();
+    // In a small box a starter may have fewer untouched partners within `max_length` than it
+    // needs (the pool thins out as partners are used): it is then passed over (it stays
+    // untouched, a partner for others) and the next starter is tried. The partners of a starter
+    // are chosen before any is joined, so a network that generates without passing over is the
+    // same as without this rule.
+    let mut passed_over = 0usize;
     for extra in jobs {
-        let Some(u) = next_untouched(&untouched) else {
-            return Err(NetworkError::Generation("valency pool exhausted".into()));
-        };
-        untouched[u] = false;
-        for _ in 0..extra {
-            let found = if partners.is_random() {
-                random_partner(net, &pool, u, max_length, rng, |v| {
-                    untouched[v] && !neighbours[u].contains(&v)
-                })
-            } else {
-                search
-                    .nearest(&positions[u], max_length, |v| {
-                        untouched[v] && !neighbours[u].contains(&v)
-                    })
-                    .map(|nb| (nb.index, nb.shift))
-            };
-            let Some((v, shift)) = found else {
+        let (u, chosen) = loop {
+            let Some(u) = next_untouched(&untouched) else {
                 return Err(NetworkError::Generation(format!(
-                    "no z = 4 partner within {max_length} µm for node {u}"
+                    "the valency step ran out of z = 4 nodes with {} free partners within {max_length} µm \
+                     (a third of the smallest box edge; {passed_over} nodes passed over): the box is too small \
+                     for this concentration (raise the edge length, or the concentration)",
+                    extra
                 )));
             };
+            let mut chosen: Vec<(usize, [i32; 3])> = Vec::with_capacity(extra as usize);
+            for _ in 0..extra {
+                let free = |v: usize| {
+                    untouched[v]
+                        && v != u
+                        && !neighbours[u].contains(&v)
+                        && !chosen.iter().any(|c| c.0 == v)
+                };
+                let found = if partners.is_random() {
+                    random_partner(net, &pool, u, max_length, rng, free)
+                } else {
+                    search
+                        .nearest(&positions[u], max_length, free)
+                        .map(|nb| (nb.index, nb.shift))
+                };
+                match found {
+                    Some(p) => chosen.push(p),
+                    None => break,
+                }
+            }
+            if chosen.len() == extra as usize {
+                break (u, chosen);
+            }
+            passed_over += 1;
+        };
+        untouched[u] = false;
+        for (v, shift) in chosen {
             fibers.push(Fiber { a: u, b: v, shift });
             neighbours[u].push(v);
             neighbours[v].push(u);

@@ -385,3 +385,39 @@ fn random_valency_partners_reproduce_bionetgen_long_fibers() {
     );
     assert!(vectors(&fnet).into_iter().all(|x| norm(x) <= r_cap));
 }
+
+/// Small RVEs generate (issue #17): a 30 µm cube at 1.5 mg/ml failed in the valency step for 3 of
+/// 4 seeds ("no z = 4 partner within 10 µm"), since a starter node near a thinned-out region had
+/// too few free partners; such starters are now passed over. The valencies are the target's
+/// counts exactly (recounted here).
+/// A box below the generator's minimum is refused with the smallest edge for the concentration.
+#[test]
+fn small_boxes_generate_or_name_the_smallest_edge() {
+    for seed in 1..=4 {
+        let cfg = GeneratorConfig::cube(1.5, 30.0, seed);
+        let (net, _) = network::generate(&cfg, None).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        assert!(lengths(&net).iter().all(|l| l.is_finite() && *l > 0.0));
+        let mut z = vec![0usize; net.nodes.len()];
+        for f in &net.fibers {
+            z[f.a] += 1;
+            z[f.b] += 1;
+        }
+        let counts = cfg.valency.counts(net.nodes.len());
+        for (valency, count) in counts {
+            let found = z.iter().filter(|&&v| v == valency as usize).count();
+            assert_eq!(found, count, "seed {seed}: nodes of valency {valency}");
+        }
+    }
+    let err = network::generate(&GeneratorConfig::cube(1.5, 10.0, 1), None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("at least [") && err.contains("raise the edge length"),
+        "{err}"
+    );
+}
+
+/// Fiber lengths (µm) from node positions and image shifts.
+fn lengths(net: &Network) -> Vec<f64> {
+    vectors(net).into_iter().map(norm).collect()
+}
