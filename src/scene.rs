@@ -1031,6 +1031,36 @@ impl Scene {
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
+    /// As [`Self::from_file`], for a run of the scene's protocol (`homeostat run`): the run's
+    /// internal steps are also bounded, the error naming the key's line.
+    pub fn from_file_for_run(path: impl AsRef<std::path::Path>) -> Result<Scene, SceneError> {
+        let path = path.as_ref();
+        let text = crate::text_input::read_to_string_limited(
+            path,
+            crate::text_input::MAX_TEXT_INPUT_BYTES,
+            "scene files",
+        )
+        .map_err(|source| SceneError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml_str_for_run(&text, &path.display().to_string())
+    }
+
+    /// As [`Self::from_toml_str`], for a run of the scene's protocol (see
+    /// [`Self::from_file_for_run`]).
+    pub fn from_toml_str_for_run(text: &str, origin: &str) -> Result<Scene, SceneError> {
+        let scene = Self::from_toml_str(text, origin)?;
+        if let Err(p) = scene.check_run_length() {
+            let source =
+                toml_edit::Document::parse(text)
+                    .ok()
+                    .map(|doc| Source { text, origin, doc });
+            return Err(p.into_error(source.as_ref(), None));
+        }
+        Ok(scene)
+    }
+
     /// Parses and validates a scene from TOML `text`; `origin` is the file name used in
     /// messages. Unknown keys, wrong types, missing required keys and out-of-range values are
     /// errors naming the line and the key.
@@ -1119,28 +1149,6 @@ impl Scene {
         if let Some(t) = s.stop_time {
             positive(&["solver", "stop_time"], t, "s")?;
         }
-        // A run of 1e300 s would step for ever without a word: bound the internal steps up front.
-        let steps = (self.stop_time() / s.time_step - 1e-9).ceil();
-        let cap = crate::control::MAX_INTERNAL_STEPS;
-        if !(steps <= cap as f64) {
-            let (path, what) = match (s.stop_time, &self.protocol) {
-                (Some(_), _) => (vec![key("solver"), key("stop_time")], "solver.stop_time"),
-                (None, Protocol::Table { times, .. }) => (
-                    vec![key("protocol"), key("times"), Seg::Index(times.len() - 1)],
-                    "the table's last time",
-                ),
-                (None, _) => (vec![key("protocol"), key("duration")], "protocol.duration"),
-            };
-            return Err(Problem::at(
-                path,
-                format!(
-                    "{what} = {:e} s at solver.time_step = {:e} s asks for {steps:.3e} internal steps; \
-                     at most {cap} are allowed (raise solver.time_step or shorten the run)",
-                    self.stop_time(),
-                    s.time_step
-                ),
-            ));
-        }
         positive(
             &["solver", "residual_tolerance"],
             s.residual_tolerance,
@@ -1193,6 +1201,36 @@ impl Scene {
                     format!("the effect `{name}` needs `[effects.{missing}]` as well"),
                 ));
             }
+        }
+        Ok(())
+    }
+
+    /// Bounds a run of the scene's protocol (`homeostat run`): stop time / time step at most
+    /// [`crate::control::MAX_INTERNAL_STEPS`] internal steps (a run of 1e300 s stepped for ever
+    /// without a word). Not part of [`Self::validate`]: an FMU's host, not the scene, says how
+    /// long the scene runs.
+    fn check_run_length(&self) -> Result<(), Problem> {
+        let s = &self.solver;
+        let steps = (self.stop_time() / s.time_step - 1e-9).ceil();
+        let cap = crate::control::MAX_INTERNAL_STEPS;
+        if !(steps <= cap as f64) {
+            let (path, what) = match (s.stop_time, &self.protocol) {
+                (Some(_), _) => (vec![key("solver"), key("stop_time")], "solver.stop_time"),
+                (None, Protocol::Table { times, .. }) => (
+                    vec![key("protocol"), key("times"), Seg::Index(times.len() - 1)],
+                    "the table's last time",
+                ),
+                (None, _) => (vec![key("protocol"), key("duration")], "protocol.duration"),
+            };
+            return Err(Problem::at(
+                path,
+                format!(
+                    "{what} = {:e} s at solver.time_step = {:e} s asks for {steps:.3e} internal steps; \
+                     at most {cap} are allowed (raise solver.time_step or shorten the run)",
+                    self.stop_time(),
+                    s.time_step
+                ),
+            ));
         }
         Ok(())
     }

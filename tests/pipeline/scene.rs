@@ -799,24 +799,42 @@ fn docs_cover_every_key() {
     }
 }
 
-/// A run of 1e300 s asks for more internal steps than the cap: refused when the scene is read,
-/// naming the key, the count and the cap (it stepped for ever without a word).
+/// A run of 1e300 s asks for more internal steps than the cap: refused when `homeostat run` reads
+/// the scene, naming the key and its line, the count and the cap (it stepped for ever without a
+/// word). An FMU's scene is not bounded so (its host says how long it runs).
 #[test]
 fn unbounded_runs_are_refused_naming_the_key_and_the_cap() {
-    assert_error(
-        "[solver]\ntime_step = 1.0\nstop_time = 1e300\n",
-        3,
-        "solver.stop_time",
-        "asks for 1.000e300 internal steps; at most 10000000",
-    );
-    assert_error(
-        "[protocol]\nkind = \"hold\"\nduration = 1e300\n",
-        3,
-        "protocol.duration",
-        "at most 10000000",
-    );
-    // At the cap itself the scene is accepted.
-    Scene::from_toml_str("[solver]\ntime_step = 1.0\nstop_time = 1e7\n", "test.toml").unwrap();
+    for (text, line, key, words) in [
+        (
+            "[solver]\ntime_step = 1.0\nstop_time = 1e300\n",
+            3,
+            "solver.stop_time",
+            "asks for 1.000e300 internal steps; at most 10000000",
+        ),
+        (
+            "[protocol]\nkind = \"hold\"\nduration = 1e300\n",
+            3,
+            "protocol.duration",
+            "at most 10000000",
+        ),
+    ] {
+        match Scene::from_toml_str_for_run(text, "test.toml") {
+            Err(SceneError::Invalid {
+                line: l,
+                key: k,
+                message,
+                ..
+            }) => {
+                assert_eq!((l, k.as_str()), (line, key), "{message}");
+                assert!(message.contains(words), "{message}");
+            }
+            other => panic!("expected an error, got {other:?}"),
+        }
+        Scene::from_toml_str(text, "test.toml").unwrap();
+    }
+    // At the cap itself the run is accepted.
+    Scene::from_toml_str_for_run("[solver]\ntime_step = 1.0\nstop_time = 1e7\n", "test.toml")
+        .unwrap();
 }
 
 /// A scene path that is an endless file (`/dev/zero`) or a huge one is refused after reading at

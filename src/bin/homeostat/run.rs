@@ -155,7 +155,7 @@ fn swap_in(new: &Path, dir: &Path) -> anyhow::Result<()> {
 
 /// Runs the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let scene = Scene::from_file(&args.scene)?;
+    let scene = Scene::from_file_for_run(&args.scene)?;
     let dir = args.output.clone();
     let non_empty = std::fs::read_dir(&dir).is_ok_and(|mut e| e.next().is_some());
     // Never overwrite a previous run's results by accident.
