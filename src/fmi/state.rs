@@ -21,6 +21,7 @@ use std::sync::Arc;
 use super::instance::Mode;
 use super::variables::{by_value_reference, effect_outputs, ParameterValues, Role, Value, VarType};
 use crate::material_point::{ModelSnapshot, StepInfo};
+use crate::state::fnv1a;
 
 /// Magic bytes at the start of a serialised state.
 pub const MAGIC: &[u8; 8] = b"HMSTFMU\0";
@@ -138,15 +139,6 @@ pub enum StateError {
     /// Payload malformed.
     #[error("serialized FMU state payload is malformed: {0}")]
     Payload(String),
-}
-
-fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in bytes {
-        h ^= u64::from(*b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
 }
 
 struct W(Vec<u8>);
@@ -453,6 +445,52 @@ impl FmuState {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Writes the seed corpus of the fuzz target `state_decoder` (fuzz/corpus/state_decoder):
+    /// the payloads of a neo-Hookean FMU state after a step and of the reference state of the
+    /// target's small RVE. `cargo test --lib write_state_decoder_seeds -- --ignored`.
+    #[test]
+    #[ignore = "writes the fuzzing seed corpus"]
+    fn write_state_decoder_seeds() {
+        use crate::fmi::instance::{Instance, InstantiateArgs};
+        use crate::fmi::variables::by_name;
+        let dir =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/state_decoder");
+        std::fs::create_dir_all(&dir).unwrap();
+        let args = InstantiateArgs {
+            instance_name: "seed",
+            fmu_type: 1,
+            guid: crate::fmi::GUID,
+            resource_location: None,
+            logging_on: false,
+        };
+        let vr = |n: &str| by_name(n).unwrap().value_reference;
+        let mut i = Instance::instantiate_default(&args, Box::new(|_, _, _| {})).unwrap();
+        i.set_string(&[vr("model")], &["neo-hookean".into()]);
+        i.setup_experiment(None, 0.0, None);
+        i.enter_initialization_mode();
+        i.exit_initialization_mode();
+        i.set_real(&[vr("F[1,1]")], &[1.1]);
+        i.do_step(0.0, 0.5);
+        let fmu = i.get_fmu_state().unwrap().serialize().unwrap();
+        let mut seed = vec![0u8];
+        seed.extend_from_slice(&fmu[20..fmu.len() - 8]);
+        std::fs::write(dir.join("fmu_state_neo_hookean"), seed).unwrap();
+        // The fuzz target's RVE (fuzz/fuzz_targets/state_decoder.rs).
+        let g = crate::model::random_geometry(12, nalgebra::Vector3::new(10.0, 10.0, 10.0), 3, 1);
+        let rve = crate::rve::Rve::new(
+            &g,
+            crate::beam::BeamSection::collagen(),
+            crate::model::Discretisation::default(),
+            crate::effects::Effects::new(),
+            0,
+        )
+        .unwrap();
+        let bytes = rve.encode_state(&rve.reference_state()).unwrap();
+        let mut seed = vec![1u8];
+        seed.extend_from_slice(&bytes[28..bytes.len() - 8]);
+        std::fs::write(dir.join("rve_state_reference"), seed).unwrap();
+    }
 
     fn sample() -> FmuState {
         let mut parameters = ParameterValues::start();
