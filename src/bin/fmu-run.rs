@@ -104,7 +104,7 @@ fn real_input(md: &ModelDescription, name: &str) -> Result<u32> {
 
 /// Reads the `--input` table: bounded in size, every value finite, the times strictly
 /// increasing; an error names the file, the line and the column.
-fn read_table(md: &ModelDescription, path: &PathBuf) -> Result<Inputs> {
+fn read_table(md: &ModelDescription, path: &std::path::Path) -> Result<Inputs> {
     let file = path.display();
     let text = homeostat::text_input::read_to_string_limited(
         path,

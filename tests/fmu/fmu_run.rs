@@ -286,6 +286,9 @@ fn rewrite_fmu(
     w.finish().unwrap();
 }
 
+/// An edit of an archive entry: (name, bytes) → new bytes, or `None` to drop it.
+type Edit<'a> = dyn Fn(&str, Vec<u8>) -> Option<Vec<u8>> + 'a;
+
 /// Temporary directories fmu-run unpacked to and left in `tmp`.
 fn leftovers(tmp: &std::path::Path) -> Vec<String> {
     std::fs::read_dir(tmp)
@@ -315,12 +318,11 @@ fn corrupted_fmus_are_refused_with_the_reason_and_leave_no_temporary_directory()
     std::fs::create_dir_all(&live).unwrap();
 
     let so = "binaries/linux64/homeostat.so";
-    let variant =
-        |name: &str, edit: &dyn Fn(&str, Vec<u8>) -> Option<Vec<u8>>, extra: &[(&str, Vec<u8>)]| {
-            let out = dir.path().join(name);
-            rewrite_fmu(&fmu, &out, edit, extra);
-            out
-        };
+    let variant = |name: &str, edit: &Edit<'_>, extra: &[(&str, Vec<u8>)]| {
+        let out = dir.path().join(name);
+        rewrite_fmu(&fmu, &out, edit, extra);
+        out
+    };
     let truncated = variant(
         "truncated.fmu",
         &|n, b| {
