@@ -190,9 +190,8 @@ fn run_case(args: &Args, case: &Case, traces: &mut String) -> Result<(Run, Trace
     }
     bar.finish_and_clear();
     let p = sim.stress()?;
-    let n = trace.t.len();
-    let tail = (n as f64 * 0.8).floor() as usize;
-    let plateau = trace.p[tail..].iter().sum::<f64>() / (n - tail) as f64;
+    let (plateau, t90) = homeostat::study::homeostasis_readings(&trace.t, &trace.p);
+    let t90 = t90.unwrap_or(f64::NAN);
     let window: Vec<(f64, f64)> = trace
         .t
         .iter()
@@ -201,12 +200,6 @@ fn run_case(args: &Args, case: &Case, traces: &mut String) -> Result<(Run, Trace
         .map(|(t, p)| (*t, *p))
         .collect();
     let slope = least_squares_slope(&window);
-    let t90 = trace
-        .t
-        .iter()
-        .zip(&trace.p)
-        .find(|(_, p)| **p >= 0.9 * plateau)
-        .map_or(f64::NAN, |(t, _)| *t);
     let c = sim.counters();
     Ok((
         Run {

@@ -45,5 +45,6 @@ pub mod search;
 pub mod simulation;
 pub mod state;
 pub mod structure;
+pub mod study;
 pub mod units;
 pub mod verification;

@@ -586,6 +586,28 @@ impl Simulation {
     }
 }
 
+/// The strain component (i, j) a protocol drives (0-based): the loaded axis, the sheared pair,
+/// or the component of a table that changes most; `None` for a hold.
+pub fn driven_component(p: &Protocol) -> Option<(usize, usize)> {
+    match p {
+        Protocol::UniaxialStress { axis, .. } | Protocol::UniaxialStrain { axis, .. } => {
+            Some((axis - 1, axis - 1))
+        }
+        Protocol::SimpleShear { component, .. } => Some((component[0] - 1, component[1] - 1)),
+        Protocol::Table { times, f, .. } => {
+            // The component that changes most over the table.
+            let last = f.get(times.len().saturating_sub(1))?;
+            let k = (0..9).max_by(|&a, &b| {
+                (last[a] - f[0][a])
+                    .abs()
+                    .total_cmp(&(last[b] - f[0][b]).abs())
+            })?;
+            ((last[k] - f[0][k]).abs() > 0.0).then_some((k / 3, k % 3))
+        }
+        Protocol::Hold { .. } => None,
+    }
+}
+
 /// The directory relative paths in a scene file resolve against.
 pub fn scene_dir(path: &Path) -> PathBuf {
     path.parent()

@@ -69,7 +69,8 @@ pub struct Tension {
     /// Degrees of freedom.
     pub dofs: usize,
     /// Small-strain modulus (Pa): least-squares slope of σ₃₃ against ε₃₃ through the origin
-    /// over ε₃₃ ≤ 0.5 % (E under uniaxial stress, M under uniaxial strain).
+    /// over ε₃₃ ≤ 0.5 % (E under uniaxial stress, M under uniaxial strain;
+    /// [`homeostat::study::small_strain_modulus`]).
     pub modulus: f64,
     /// Secant σ₃₃/ε₃₃ at the end of the ramp (Pa).
     pub secant_final: f64,
@@ -102,9 +103,7 @@ pub fn tension(scene: Scene, net: &Network) -> Result<Tension> {
         curve.push((f[(2, 2)] - 1.0, sim.cauchy()?[(2, 2)]));
     }
     let solve_seconds = t1.elapsed().as_secs_f64();
-    let small: Vec<&(f64, f64)> = curve.iter().filter(|(e, _)| *e <= 0.005 + 1e-12).collect();
-    let modulus = small.iter().map(|(e, s)| e * s).sum::<f64>()
-        / small.iter().map(|(e, _)| e * e).sum::<f64>();
+    let modulus = homeostat::study::small_strain_modulus(&curve).unwrap_or(f64::NAN);
     let (ef, sf) = *curve.last().context("no steps")?;
     let f = sim.solver.state.f;
     let parts = network_energy_parts(&sim.solver.rve, &sim.solver.state);

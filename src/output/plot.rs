@@ -295,3 +295,116 @@ fn draw(path: &Path, title: &str, x_desc: &str, y_desc: &str, series: &[Series])
         .map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))
 }
+
+/// One line of a log–log plot: a label and (x, y) points; points with a non-positive or
+/// non-finite coordinate are left out (they have no place on a log axis).
+pub struct LogSeries {
+    /// Legend text.
+    pub label: String,
+    /// (x, y) points, joined in order.
+    pub points: Vec<(f64, f64)>,
+    /// Text written next to each point (e.g. the knob's value); empty: none.
+    pub tags: Vec<String>,
+}
+
+/// Log–log plot of several series (e.g. relative error against wall time), each point tagged.
+/// Errors if no series has a point with both coordinates positive.
+pub fn loglog(
+    path: impl AsRef<Path>,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    series: &[LogSeries],
+) -> Result<()> {
+    let path = path.as_ref();
+    register_font(path)?;
+    let err = |e: &dyn std::fmt::Display| OutputError::Plot {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let ok = |p: &(f64, f64)| p.0.is_finite() && p.1.is_finite() && p.0 > 0.0 && p.1 > 0.0;
+    let all: Vec<(f64, f64)> = series
+        .iter()
+        .flat_map(|s| s.points.iter().copied().filter(ok))
+        .collect();
+    if all.is_empty() {
+        return Err(OutputError::Invalid(
+            "nothing to plot on log axes (no positive finite points)".into(),
+        ));
+    }
+    let range = |v: &mut dyn Iterator<Item = f64>| {
+        let (lo, hi) = v.fold((f64::INFINITY, 0.0f64), |(lo, hi), x| {
+            (lo.min(x), hi.max(x))
+        });
+        (lo / 1.5, hi * 1.5)
+    };
+    let (x0, x1) = range(&mut all.iter().map(|p| p.0));
+    let (y0, y1) = range(&mut all.iter().map(|p| p.1));
+    let root: DrawingArea<BitMapBackend, Shift> =
+        BitMapBackend::new(path, (1000, 700)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 24))
+        .margin(20)
+        .x_label_area_size(55)
+        .y_label_area_size(100)
+        .build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale())
+        .map_err(|e| err(&e))?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .x_label_formatter(&|x| tick(*x))
+        .y_label_formatter(&|y| tick(*y))
+        .label_style(("sans-serif", 16))
+        .axis_desc_style(("sans-serif", 18))
+        .draw()
+        .map_err(|e| err(&e))?;
+    for (k, s) in series.iter().enumerate() {
+        let colour = COLOURS[k % COLOURS.len()];
+        let kept: Vec<((f64, f64), &str)> = s
+            .points
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| ok(p))
+            .map(|(i, p)| (*p, s.tags.get(i).map_or("", String::as_str)))
+            .collect();
+        if kept.is_empty() {
+            continue;
+        }
+        chart
+            .draw_series(LineSeries::new(
+                kept.iter().map(|(p, _)| *p),
+                colour.stroke_width(2),
+            ))
+            .map_err(|e| err(&e))?
+            .label(s.label.as_str())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+        chart
+            .draw_series(
+                kept.iter()
+                    .map(|(p, _)| Circle::new(*p, 4, colour.filled())),
+            )
+            .map_err(|e| err(&e))?;
+        chart
+            .draw_series(kept.iter().filter(|(_, t)| !t.is_empty()).map(|(p, t)| {
+                Text::new(
+                    t.to_string(),
+                    *p,
+                    ("sans-serif", 14).into_font().color(&colour),
+                )
+            }))
+            .map_err(|e| err(&e))?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .draw()
+        .map_err(|e| err(&e))?;
+    root.present().map_err(|e| err(&e))
+}

@@ -10,3 +10,4 @@ mod effects_off;
 mod output;
 mod scene;
 mod simulation;
+mod study;

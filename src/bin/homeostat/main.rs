@@ -6,6 +6,7 @@ mod generate;
 mod pack;
 mod run;
 mod stress;
+mod study;
 
 /// Homeostat: periodic RVE of collagen fibers and cells.
 #[derive(Parser)]
@@ -23,6 +24,12 @@ enum Command {
     Run(run::Args),
     /// Quasi-static homogenised stress (and tangent) of a network at a deformation gradient.
     Stress(stress::Args),
+    /// What accuracy costs in time: a scene across the values of one knob, errors against a
+    /// converged reference and wall time (CSV, Markdown table, log–log plot; resumable).
+    Study(study::Args),
+    /// One run of a study (used by `study`, in a child process).
+    #[command(hide = true)]
+    StudyPoint(study::PointArgs),
     /// Build the FMI 2.0 co-simulation FMU fmu/Homeostat.fmu.
     Pack(pack::Args),
 }
@@ -71,6 +78,8 @@ fn main() {
         Command::Run(args) => run::run(args),
         Command::Stress(args) => stress::run(args),
         Command::Pack(args) => pack::run(args),
+        Command::Study(args) => study::run(args),
+        Command::StudyPoint(args) => study::point(args),
     };
     if let Err(e) = result {
         // One line on stderr, the causes chained.

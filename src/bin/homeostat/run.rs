@@ -15,7 +15,7 @@ use homeostat::network::Network;
 use homeostat::output::csv::CsvWriter;
 use homeostat::output::vtk::{write_effect_snapshot, write_rve_snapshot, PvdWriter};
 use homeostat::output::{plot, SeriesRow};
-use homeostat::scene::{Protocol, Scene};
+use homeostat::scene::Scene;
 use homeostat::simulation::{scene_dir, scene_network, Checkpoint, Simulation};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -80,27 +80,6 @@ fn snapshot(sim: &Simulation, dir: &Path, pvds: &mut [(String, PvdWriter)]) -> a
         pvd.add(sim.time(), &file)?;
     }
     Ok(())
-}
-
-/// The strain component a protocol drives (0-based), for the stress–strain plot.
-fn driven_component(p: &Protocol) -> Option<(usize, usize)> {
-    match p {
-        Protocol::UniaxialStress { axis, .. } | Protocol::UniaxialStrain { axis, .. } => {
-            Some((axis - 1, axis - 1))
-        }
-        Protocol::SimpleShear { component, .. } => Some((component[0] - 1, component[1] - 1)),
-        Protocol::Table { times, f, .. } => {
-            // The component that changes most over the table.
-            let last = f.get(times.len().saturating_sub(1))?;
-            let k = (0..9).max_by(|&a, &b| {
-                (last[a] - f[0][a])
-                    .abs()
-                    .total_cmp(&(last[b] - f[0][b]).abs())
-            })?;
-            ((last[k] - f[0][k]).abs() > 0.0).then_some((k / 3, k % 3))
-        }
-        Protocol::Hold { .. } => None,
-    }
 }
 
 /// Runs the subcommand.
@@ -275,7 +254,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if scene.output.plots {
         let rows = homeostat::output::csv::read_csv(dir.join(SERIES))?;
         plot::stress_vs_time(dir.join("stress_time.png"), &rows, &[])?;
-        if let Some(c) = driven_component(&scene.protocol) {
+        if let Some(c) = homeostat::simulation::driven_component(&scene.protocol) {
             plot::stress_vs_strain(dir.join("stress_strain.png"), &rows, c, c)?;
         }
         if sim.solver.rve.effect("cells").is_some() {

@@ -1,0 +1,169 @@
+//! One run of a study: a scene run to its end, and the quantities users read from it.
+
+use std::path::Path;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::model::RveGeometry;
+use crate::scene::{Protocol, Scene};
+use crate::simulation::{scene_network, Simulation};
+
+use super::StudyError;
+
+/// What one run measured. Stress and tangent in Pa, times in s.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Run {
+    /// P at the scene's end, row-major (Pa).
+    pub p: [f64; 9],
+    /// dP/dF at the scene's end, row-major (iJ, kL), 81 entries (Pa).
+    pub tangent: Vec<f64>,
+    /// Small-strain modulus of a uniaxial protocol (Pa): see [`small_strain_modulus`].
+    pub e2_modulus: Option<f64>,
+    /// With cells: the homeostatic plateau of p = tr(P)/3 (Pa), see [`homeostasis_readings`].
+    pub plateau: Option<f64>,
+    /// With cells: the first time p reaches 90 % of the plateau (s).
+    pub t90: Option<f64>,
+    /// Wall time of the network's generation or reading (s).
+    pub network_seconds: f64,
+    /// Wall time of the simulation, tangent included (s).
+    pub solve_seconds: f64,
+    /// CPU time of the process, all threads, user + system (s; `None` where not available).
+    pub cpu_seconds: Option<f64>,
+    /// Peak resident memory of the process (MB, getrusage; `None` where not available). A
+    /// study runs each point in a child process, so both are the run's own.
+    pub peak_rss_mb: Option<f64>,
+    /// Fiber nodes of the network.
+    pub nodes: usize,
+    /// Degrees of freedom.
+    pub dofs: usize,
+    /// Internal steps.
+    pub steps: u64,
+    /// Newton iterations.
+    pub newton_iterations: u64,
+    /// Step cuts.
+    pub step_cuts: u64,
+}
+
+/// Small-strain modulus (Pa) from (ε, σ) pairs of a tension test: the least-squares slope
+/// through the origin over |ε| ≤ 0.5 %; when no step is that small, the secant of the first
+/// step. `None` without points.
+pub fn small_strain_modulus(curve: &[(f64, f64)]) -> Option<f64> {
+    let first = curve.first()?;
+    let limit = 0.005f64.max(first.0.abs()) + 1e-12;
+    let small: Vec<&(f64, f64)> = curve.iter().filter(|(e, _)| e.abs() <= limit).collect();
+    let sxx: f64 = small.iter().map(|(e, _)| e * e).sum();
+    (sxx > 0.0).then(|| small.iter().map(|(e, s)| e * s).sum::<f64>() / sxx)
+}
+
+/// The homeostatic tension read off a trace of p = tr(P)/3 (Pa) against time (s): the plateau,
+/// the mean of p over the last 20 % of the samples, and t90, the first time p reaches 90 % of
+/// it (`None` if it never does).
+pub fn homeostasis_readings(t: &[f64], p: &[f64]) -> (f64, Option<f64>) {
+    let n = p.len();
+    let tail = ((n as f64 * 0.8).floor() as usize).min(n.saturating_sub(1));
+    let plateau = p[tail..].iter().sum::<f64>() / (n - tail).max(1) as f64;
+    let t90 = t
+        .iter()
+        .zip(p)
+        .find(|(_, v)| **v >= 0.9 * plateau)
+        .map(|(t, _)| *t);
+    (plateau, t90)
+}
+
+/// CPU time (user + system, s) and peak resident memory (MB) of this process so far, from
+/// getrusage(2); `None` where it fails.
+pub fn process_usage() -> Option<(f64, f64)> {
+    // SAFETY: getrusage writes into the zeroed struct it is given and reads nothing else.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } != 0 {
+        return None;
+    }
+    let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    // ru_maxrss is in KiB on Linux.
+    Some((
+        secs(u.ru_utime) + secs(u.ru_stime),
+        u.ru_maxrss as f64 / 1024.0,
+    ))
+}
+
+/// Runs `scene` (network files relative to `scene_dir`) to its stop time and measures it.
+pub fn measure(scene: Scene, scene_dir: &Path) -> Result<Run, StudyError> {
+    let t0 = Instant::now();
+    let net = scene_network(&scene, scene_dir, None)?;
+    let network_seconds = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let axis = match scene.protocol {
+        Protocol::UniaxialStress { axis, .. } | Protocol::UniaxialStrain { axis, .. } => {
+            Some(axis - 1)
+        }
+        _ => None,
+    };
+    let cells = scene.effects.contains_key("cells");
+    let mut sim = Simulation::new(scene, &RveGeometry::from_network(&net))?;
+    let mut curve = Vec::new();
+    let (mut times, mut means) = (vec![sim.time()], vec![sim.stress()?.trace() / 3.0]);
+    while !sim.finished() {
+        sim.step()?;
+        let p = sim.stress()?;
+        if let Some(a) = axis {
+            curve.push((sim.solver.state.f[(a, a)] - 1.0, sim.cauchy()?[(a, a)]));
+        }
+        times.push(sim.time());
+        means.push(p.trace() / 3.0);
+    }
+    let p = sim.stress()?;
+    let tangent = sim.tangent()?;
+    let solve_seconds = t1.elapsed().as_secs_f64();
+    let (plateau, t90) = if cells {
+        let (plateau, t90) = homeostasis_readings(&times, &means);
+        (Some(plateau), t90)
+    } else {
+        (None, None)
+    };
+    let usage = process_usage();
+    let c = sim.counters();
+    let finite = |v: Option<f64>| v.filter(|x| x.is_finite());
+    Ok(Run {
+        p: std::array::from_fn(|k| p[(k / 3, k % 3)]),
+        tangent: (0..81).map(|k| tangent[(k / 9, k % 9)]).collect(),
+        e2_modulus: finite(small_strain_modulus(&curve)),
+        plateau: finite(plateau),
+        t90: finite(t90),
+        network_seconds,
+        solve_seconds,
+        cpu_seconds: usage.map(|u| u.0),
+        peak_rss_mb: usage.map(|u| u.1),
+        nodes: net.nodes.len(),
+        dofs: sim.solver.rve.block_pattern().num_dofs(),
+        steps: sim.step_index(),
+        newton_iterations: c.newton_iterations,
+        step_cuts: c.step_cuts,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn modulus_is_the_slope_through_the_origin() {
+        // σ = 3 ε exactly below 0.5 %, stiffening beyond (left out of the fit).
+        let curve = [(0.002, 0.006), (0.004, 0.012), (0.006, 0.03)];
+        assert!((small_strain_modulus(&curve).unwrap() - 3.0).abs() < 1e-12);
+        // One coarse step: its secant.
+        assert!((small_strain_modulus(&[(0.01, 0.05)]).unwrap() - 5.0).abs() < 1e-12);
+        assert_eq!(small_strain_modulus(&[]), None);
+    }
+
+    #[test]
+    fn plateau_and_t90_of_a_saturating_trace() {
+        // p = 1 − e^(−t/10) sampled each second to 200 s: the plateau is ~1 and the 90 % time
+        // is the first sample at or above 0.9·plateau, t = 10 ln 10 ≈ 23.03 → 24 s.
+        let t: Vec<f64> = (0..=200).map(f64::from).collect();
+        let p: Vec<f64> = t.iter().map(|t| 1.0 - (-t / 10.0).exp()).collect();
+        let (plateau, t90) = homeostasis_readings(&t, &p);
+        assert!((plateau - 1.0).abs() < 1e-6);
+        assert_eq!(t90, Some(24.0));
+    }
+}
