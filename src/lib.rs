@@ -20,6 +20,8 @@
 //! - network: [`network`] (the collagen network: file format, generator);
 //! - model: [`rve`] (the periodic RVE under a macroscopic F), [`homogenize`] (stress and
 //!   consistent tangent), [`control`] (quasi-static, overdamped and mixed loading);
+//! - studies: [`study`] (what accuracy costs: a scene across the values of one knob, errors
+//!   against a converged reference, cost; `homeostat study`, docs/ACCURACY.md);
 //! - faces: [`fmi`] (the FMI 2.0 co-simulation FMU), [`host`] (an FMU importer for `fmu-run`).
 
 pub mod assembly;
