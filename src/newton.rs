@@ -14,6 +14,8 @@
 //! comparable size in these units; the relative tolerances make the criteria scale-free for
 //! the verification problems whose units differ.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 use crate::assembly::BlockPattern;
@@ -70,7 +72,8 @@ pub struct ProblemError(pub String);
 #[derive(Clone, Debug)]
 pub struct NewtonConfig {
     /// Converged when ‖r‖ ≤ max(`residual_abs`, `residual_rel`·‖r₀‖), r₀ the residual at the start
-    /// of the step (pN and pN·µm mixed).
+    /// of the step (pN and pN·µm mixed), and the last increment is small. A step whose start
+    /// (the predictor) already has ‖r₀‖ ≤ `residual_abs` is accepted without an iteration.
     pub residual_abs: f64,
     /// See `residual_abs`.
     pub residual_rel: f64,
@@ -109,7 +112,14 @@ pub struct NewtonConfig {
     pub linear_solver: LinearSolverConfig,
     /// Keep a record of every iteration in the report.
     pub log_iterations: bool,
+    /// Checked once per iteration: when set (Ctrl-C), the solve stops at once with
+    /// [`NewtonError::NotConverged`] (reason [`CANCELLED`]) and the state at the last converged
+    /// point, instead of finishing a step that may take minutes.
+    pub cancel: Option<Arc<AtomicBool>>,
 }
+
+/// The reason of the error of a solve stopped through [`NewtonConfig::cancel`].
+pub const CANCELLED: &str = "cancelled (Ctrl-C)";
 
 impl Default for NewtonConfig {
     fn default() -> Self {
@@ -136,6 +146,7 @@ impl Default for NewtonConfig {
                 ..LinearSolverConfig::default()
             },
             log_iterations: true,
+            cancel: None,
         }
     }
 }
@@ -409,7 +420,7 @@ impl NewtonSolver {
                     report.cut_reasons.push((target, reason.clone()));
                     easy_successes = 0;
                     step = this_step * 0.5;
-                    if step < min_step {
+                    if step < min_step || reason == CANCELLED {
                         return Err(not_converged(
                             lambda_start,
                             lambda_end,
@@ -462,8 +473,38 @@ impl NewtonSolver {
         let mut last_alpha = 0.0;
         let mut last_residual = f64::INFINITY;
         let mut have_tangent_at_state = false;
-        let mut energy = 0.0;
+        // A step whose start already satisfies the absolute residual tolerance is accepted as it
+        // is, for one residual evaluation: no tangent, no factorisation (a step at rest, or a
+        // predictor that is the solution). No increment is taken, so the increment test is void.
+        let t0 = Instant::now();
+        let mut energy = match problem.evaluate(state, lambda1, &mut self.residual, None) {
+            Ok(e) => e,
+            Err(e) => {
+                return StepOutcome::Failed {
+                    residual_norm: f64::NAN,
+                    reason: e.0,
+                }
+            }
+        };
+        report.assembly_seconds += t0.elapsed().as_secs_f64();
+        let rn = norm(&self.residual);
+        if rn <= cfg.residual_abs {
+            return StepOutcome::Converged {
+                residual_norm: rn,
+                energy,
+            };
+        }
         for iteration in 0..=cfg.max_iterations {
+            if cfg
+                .cancel
+                .as_ref()
+                .is_some_and(|c| c.load(Ordering::Relaxed))
+            {
+                return StepOutcome::Failed {
+                    residual_norm: f64::NAN,
+                    reason: CANCELLED.into(),
+                };
+            }
             if !have_tangent_at_state {
                 let t0 = Instant::now();
                 match problem.evaluate(state, lambda1, &mut self.residual, Some(&mut self.tangent))

@@ -11,3 +11,4 @@ mod effects_off;
 mod output;
 mod scene;
 mod simulation;
+mod study;
