@@ -231,8 +231,8 @@ pub struct RveMaterialPoint {
 /// The tangent of the last communication step, or what defines it until it is asked for.
 #[derive(Clone, Debug, PartialEq)]
 enum TangentCache {
-    /// Computed (Pa).
-    Known(Tangent),
+    /// Computed (Pa; boxed: 648 bytes against the others' few).
+    Known(Box<Tangent>),
     /// That of one internal step of this length (s) from the current state with F held: the
     /// reference state's, before any communication step.
     OfAStep(f64),
@@ -426,7 +426,7 @@ impl RveMaterialPoint {
         self.stress = self.sim.stress().map_err(|e| e.to_string())?;
         self.energy = self.sim.energy_density().map_err(|e| e.to_string())?;
         self.tangent = match start {
-            None => TangentCache::Known(self.sim.tangent().map_err(|e| e.to_string())?),
+            None => TangentCache::Known(Box::new(self.sim.tangent().map_err(|e| e.to_string())?)),
             Some(_) if self.sim.solver.rve.is_quasi_static() => TangentCache::AtState,
             Some(start) => TangentCache::Replay {
                 start: Box::new(start),
@@ -440,7 +440,7 @@ impl RveMaterialPoint {
     /// Computes the tangent the cache describes.
     fn compute_tangent(&mut self) -> Result<Tangent, String> {
         match self.tangent.clone() {
-            TangentCache::Known(a) => Ok(a),
+            TangentCache::Known(a) => Ok(*a),
             TangentCache::OfAStep(dt) => self
                 .sim
                 .solver
@@ -528,7 +528,7 @@ impl MaterialPoint for RveMaterialPoint {
     fn tangent(&mut self) -> Result<Tangent, ModelError> {
         self.tangent_wanted = true;
         let a = self.compute_tangent().map_err(ModelError::InvalidState)?;
-        self.tangent = TangentCache::Known(a);
+        self.tangent = TangentCache::Known(Box::new(a));
         Ok(a)
     }
 
@@ -584,9 +584,9 @@ impl MaterialPoint for RveMaterialPoint {
         let state = decode_state(r.state().map_err(bad)?)?;
         let values = r.f64s(10).map_err(bad)?;
         let tangent = match r.u64().map_err(bad)? {
-            TANGENT_KNOWN => {
-                TangentCache::Known(Tangent::from_column_slice(&r.f64s(81).map_err(bad)?))
-            }
+            TANGENT_KNOWN => TangentCache::Known(Box::new(Tangent::from_column_slice(
+                &r.f64s(81).map_err(bad)?,
+            ))),
             TANGENT_OF_A_STEP => {
                 let dt = r.f64s(1).map_err(bad)?[0];
                 if !(dt >= 0.0) {
