@@ -473,6 +473,17 @@ impl NewtonSolver {
         let mut last_alpha = 0.0;
         let mut last_residual = f64::INFINITY;
         let mut have_tangent_at_state = false;
+        let cancelled = || {
+            cfg.cancel
+                .as_ref()
+                .is_some_and(|c| c.load(Ordering::Relaxed))
+        };
+        if cancelled() {
+            return StepOutcome::Failed {
+                residual_norm: f64::NAN,
+                reason: CANCELLED.into(),
+            };
+        }
         // A step whose start already satisfies the absolute residual tolerance is accepted as it
         // is, for one residual evaluation: no tangent, no factorisation (a step at rest, or a
         // predictor that is the solution). No increment is taken, so the increment test is void.
@@ -488,6 +499,12 @@ impl NewtonSolver {
         };
         report.assembly_seconds += t0.elapsed().as_secs_f64();
         let rn = norm(&self.residual);
+        if !rn.is_finite() {
+            return StepOutcome::Failed {
+                residual_norm: rn,
+                reason: "non-finite residual".into(),
+            };
+        }
         if rn <= cfg.residual_abs {
             return StepOutcome::Converged {
                 residual_norm: rn,
@@ -495,11 +512,7 @@ impl NewtonSolver {
             };
         }
         for iteration in 0..=cfg.max_iterations {
-            if cfg
-                .cancel
-                .as_ref()
-                .is_some_and(|c| c.load(Ordering::Relaxed))
-            {
+            if iteration > 0 && cancelled() {
                 return StepOutcome::Failed {
                     residual_norm: f64::NAN,
                     reason: CANCELLED.into(),

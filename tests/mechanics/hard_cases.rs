@@ -361,9 +361,13 @@ mod poisoned {
 fn newton_gives_up_at_once_on_non_finite_or_diverging_iterates() {
     use homeostat::newton::{NewtonError, NewtonSolver};
     use poisoned::{cantilever, Poison};
+    // `from`: the evaluations of an attempt left clean. Each attempt starts with a residual-only
+    // evaluation (a start already in equilibrium costs no tangent), then the first iterate's
+    // residual and tangent; the Diverge case poisons the line search's first trial after one
+    // solve.
     for (poison, from, reason) in [
         (Poison::NaN, 0, "non-finite residual"),
-        (Poison::Diverge, 1, "residual diverged"),
+        (Poison::Diverge, 2, "residual diverged"),
     ] {
         let mut p = cantilever(poison, from);
         let mut state = p.inner.initial_state();
