@@ -385,6 +385,20 @@ fn run_in(args: &Args, scene: &Scene, dir: &Path) -> anyhow::Result<Outcome> {
                 "count",
             )?;
         }
+        if sim.solver.rve.effect("crosslinkers").is_some() {
+            let linkers = [
+                "crosslinkers.bound",
+                "crosslinkers.formed",
+                "crosslinkers.broken",
+            ];
+            plot::outputs_vs_time(
+                dir.join("crosslinkers_time.png"),
+                &rows,
+                &linkers,
+                "Fiber–fiber crosslinkers vs. time",
+                "count",
+            )?;
+        }
     }
     let c = sim.counters();
     eprintln!(
