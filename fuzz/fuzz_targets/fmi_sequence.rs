@@ -111,7 +111,19 @@ fuzz_target!(|data: &[u8]| {
                 },
             ),
             4 => (
-                i.reset(),
+                {
+                    // fmi2Reset restores every start value, the model choice included: choose the
+                    // neo-Hookean model again, or the next initialisation builds a fiber network
+                    // (seconds per input, not microseconds).
+                    let s = i.reset();
+                    if s == Status::Ok {
+                        assert_eq!(
+                            i.set_string(&[vr("model")], &["neo-hookean".into()]),
+                            Status::Ok
+                        );
+                    }
+                    s
+                },
                 Status::Ok,
                 Model {
                     mode: Mode::Instantiated,
@@ -195,7 +207,8 @@ fuzz_target!(|data: &[u8]| {
                 } else {
                     let bytes = state.serialize().expect("serialises");
                     let back = FmuState::deserialize(&bytes).expect("deserialises");
-                    assert_eq!(back, state, "round trip");
+                    // Bytes, not `==`: an input set to NaN must survive the trip too.
+                    assert_eq!(back.serialize().expect("serialises"), bytes, "round trip");
                     i.set_fmu_state(&back)
                 };
                 (s, Status::Ok, model)

@@ -221,7 +221,8 @@ fn mode_code(m: Mode) -> u8 {
         Mode::InitializationMode => 1,
         Mode::StepMode => 2,
         Mode::Terminated => 3,
-        // States are only taken in the four modes above; these codes exist for completeness.
+        // FMI 2.0 allows fmi2GetFMUstate in the error state (a host saves it to inspect or to
+        // roll back past the error); a fatal instance gives no state.
         Mode::Error => 4,
         Mode::Fatal => 5,
     }
@@ -233,6 +234,7 @@ fn mode_from(c: u8) -> Result<Mode, StateError> {
         1 => Mode::InitializationMode,
         2 => Mode::StepMode,
         3 => Mode::Terminated,
+        4 => Mode::Error,
         x => {
             return Err(StateError::Payload(format!(
                 "mode code {x} cannot be restored"
@@ -528,6 +530,21 @@ mod tests {
         assert!(!back
             .parameters
             .was_set(ParameterValues::index_of("edge_length").unwrap()));
+    }
+
+    /// Found by the `fmi_sequence` fuzz target: a state taken in the error state (allowed by
+    /// FMI 2.0) serialised, but its bytes were refused on the way back; the fatal state gives
+    /// no state, so its code stays refused.
+    #[test]
+    fn a_state_taken_in_the_error_state_round_trips() {
+        let mut s = sample();
+        s.mode = Mode::Error;
+        s.inputs[0] = f64::NAN;
+        let b = s.serialize().unwrap();
+        let back = FmuState::deserialize(&b).unwrap();
+        assert_eq!(back.mode, Mode::Error);
+        assert_eq!(back.serialize().unwrap(), b);
+        assert!(matches!(mode_from(5), Err(StateError::Payload(_))));
     }
 
     #[test]
