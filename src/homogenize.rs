@@ -13,11 +13,15 @@
 //! Over several time steps towards one prescribed F_T (an FMI communication step) the states the
 //! later steps start from depend on F_T too when an effect remembers the step start (the drag):
 //! [`TangentChain`] carries du/dF_T from step to step, K_k du_k = −(G·dF_k/dF_T + ∂r_k/∂s_{k−1}
-//! · ds_{k−1}/dF_T), so that dP/dF_T is the derivative of the whole interval.
+//! · ds_{k−1}/dF_T), so that dP/dF_T is the derivative of the whole interval. The state's
+//! sensitivity includes the internal variables an effect fixed inside the interval from a
+//! state that depended on F_T (a stress fiber's rest length at its formation): they act on
+//! every later step, not only on the step that fixed them.
 
 use nalgebra::{Matrix3, SMatrix};
 
 use crate::assembly::DOFS_PER_NODE;
+use crate::effects::{ChainVariables, StartSensitivity};
 use crate::linear_solver::LinearSolver;
 use crate::newton::{NonlinearProblem, ProblemError};
 use crate::rve::Rve;
@@ -138,13 +142,37 @@ impl Rve {
             g = gt;
             d *= df;
         }
+        let none = ChainVariables::new();
+        let mut variables = vec![ChainVariables::new(); self.effects().len()];
+        // ∂P/∂q·dq/dF_T of the internal variables q, at fixed unknowns (pN·µm before ÷ V₀).
+        let mut direct = SMatrix::<f64, 9, 9>::zeros();
         if let Some(start) = start {
+            for (slot, v) in variables.iter_mut().enumerate() {
+                *v = start.variables.get(slot).cloned().unwrap_or_default();
+            }
             for c in 0..9 {
-                let dfc = Matrix3::from_fn(|i, j| start.df[(voigt9(i, j), c)]);
-                let du = &start.du[c * n..(c + 1) * n];
                 let col = &mut g[c * n..(c + 1) * n];
-                for slot in 0..self.effects().len() {
-                    self.effects()[slot].add_start_coupling(&self.ctx(slot), state, du, &dfc, col);
+                let mut stress = Matrix3::zeros();
+                for (slot, v) in variables.iter_mut().enumerate() {
+                    let sensitivity = StartSensitivity {
+                        du: &start.du[c * n..(c + 1) * n],
+                        df: Matrix3::from_fn(|i, j| start.df[(voigt9(i, j), c)]),
+                        column: c,
+                        variables: start.variables.get(slot).unwrap_or(&none),
+                    };
+                    self.effects()[slot].add_start_coupling(
+                        &self.ctx(slot),
+                        state,
+                        &sensitivity,
+                        v,
+                        col,
+                        &mut stress,
+                    );
+                }
+                for i in 0..3 {
+                    for j in 0..3 {
+                        direct[(voigt9(i, j), c)] = stress[(i, j)];
+                    }
                 }
             }
         }
@@ -201,12 +229,13 @@ impl Rve {
                 }
             }
         }
-        let tangent = (d - hy) / self.volume();
+        let tangent = (d + direct - hy) / self.volume();
         g.iter_mut().for_each(|y| *y = -*y);
         Ok(TangentChain {
             du: g,
             df: *df,
             tangent,
+            variables,
         })
     }
 }
@@ -224,6 +253,9 @@ pub struct TangentChain {
     pub df: SMatrix<f64, 9, 9>,
     /// dP/dF_T at the state (Pa), row-major (iJ, kL).
     pub tangent: SMatrix<f64, 9, 9>,
+    /// Per effect slot, the internal variables fixed inside the interval and their
+    /// sensitivities to F_T (a rest length carried from its formation to the interval's end).
+    pub variables: Vec<ChainVariables>,
 }
 
 impl TangentChain {
@@ -233,6 +265,7 @@ impl TangentChain {
             du: vec![0.0; 9 * num_dofs],
             df: SMatrix::zeros(),
             tangent: SMatrix::zeros(),
+            variables: Vec::new(),
         }
     }
 }

@@ -18,8 +18,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::{
-    decode_effect_state, Assembly, Ctx, Effect, EffectInit, EffectSpec, EffectState, InitCtx,
-    OutputSpec, ParamError, ParameterSpec, ValueKind,
+    decode_effect_state, Assembly, ChainVariables, Ctx, Effect, EffectInit, EffectSpec,
+    EffectState, InitCtx, OutputSpec, ParamError, ParameterSpec, StartSensitivity, ValueKind,
 };
 use crate::beam::Interpolation;
 use crate::homogenize::voigt9;
@@ -360,10 +360,12 @@ impl Effect for Drag {
         &self,
         ctx: &Ctx,
         state: &RveState,
-        du_start: &[f64],
-        df_start: &Matrix3<f64>,
+        start: &StartSensitivity,
+        _variables: &mut ChainVariables,
         out: &mut [f64],
+        _stress: &mut Matrix3<f64>,
     ) {
+        let (du_start, df_start) = (start.du, &start.df);
         // r = [C(sₙ)(x − xₛ) ; C_r(sₙ) θ]/Δt with xₛ = xₙ + (F − Fₙ)X and θ = log(R Rₙ⁻¹):
         // δxₛ = δxₙ − δFₙ X, δθ = −J_r⁻¹(θ) δφₙ (Rₙ ← exp(δφₙ) Rₙ), and the tensors vary with
         // the start chords, δa = δx_last − δx_first + δFₙ (L_last − L_first) across images.

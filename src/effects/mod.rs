@@ -73,6 +73,25 @@ use crate::newton::ProblemError;
 use crate::random::{self, StreamKey};
 use crate::search::PeriodicSearch;
 use crate::state::RveState;
+
+/// Sensitivities dq/dF_T (nine columns, `voigt9` order; q's unit per unit F) of internal
+/// variables an effect fixed from a state inside an interval of several time steps towards
+/// one prescribed F_T (a stress fiber's rest length taken at its formation), keyed by the
+/// effect. See [`crate::homogenize::TangentChain`].
+pub type ChainVariables = std::collections::BTreeMap<u64, [f64; 9]>;
+
+/// One column of how the converged state a step began from depends on F_T (see
+/// [`Effect::add_start_coupling`]).
+pub struct StartSensitivity<'a> {
+    /// du/dF_T of the nodal unknowns (µm, rad as spatial spins per unit F), this column.
+    pub du: &'a [f64],
+    /// dF/dF_T of the start state's F, this column.
+    pub df: Matrix3<f64>,
+    /// The column, `voigt9(k, l)` for F_T's component (k, l).
+    pub column: usize,
+    /// The effect's internal variables fixed earlier in the interval, with their sensitivities.
+    pub variables: &'a ChainVariables,
+}
 pub use crate::state::{decode_effect_state, EffectState};
 
 /// The effects an RVE simulates, in assembly order.
@@ -268,17 +287,24 @@ pub trait Effect: Send + Sync + std::fmt::Debug {
     fn add_f_coupling(&self, _ctx: &Ctx, _state: &RveState, _g: &mut [f64]) {}
 
     /// Adds ∂r/∂sₙ·δsₙ to `out` (pN, pN·µm per DOF): how the step's residual at `state`
-    /// depends on the converged state sₙ the step began from, for a variation δsₙ given as
-    /// nodal unknowns `du_start` (µm, and rad as spatial spins) and the variation `df_start` of
-    /// its F. With it the consistent tangent chains over several time steps. Effects whose step
-    /// does not remember its start add nothing.
+    /// depends on the converged state sₙ the step began from, for one column of its
+    /// sensitivity `start` to the interval's F_T (nodal unknowns, F, and the internal variables
+    /// the effect fixed earlier in the interval). An internal variable the step fixes from sₙ
+    /// (a rest length taken at a bond's formation) records its sensitivity, column
+    /// `start.column`, in `variables` (which starts as `start.variables`), so that the later
+    /// steps of the interval see it too. With it the consistent tangent chains over several
+    /// time steps. Where such a variable changes the forces at image ends (an element across
+    /// a periodic face), it changes P at fixed unknowns too: the effect adds that change of
+    /// Σ r ⊗ (L∘n) over the image ends (pN·µm, the RVE divides by V₀) to `stress`. Effects
+    /// whose step does not remember its start add nothing.
     fn add_start_coupling(
         &self,
         _ctx: &Ctx,
         _state: &RveState,
-        _du_start: &[f64],
-        _df_start: &Matrix3<f64>,
+        _start: &StartSensitivity,
+        _variables: &mut ChainVariables,
         _out: &mut [f64],
+        _stress: &mut Matrix3<f64>,
     ) {
     }
 

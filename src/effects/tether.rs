@@ -23,8 +23,9 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::spring;
 use super::{
-    decode_effect_state, Assembly, Ctx, Effect, EffectInit, EffectSpec, EffectState, InitCtx,
-    OutputSpec, ParamError, ParameterSpec, SearchRequest, ValueKind,
+    decode_effect_state, Assembly, ChainVariables, Ctx, Effect, EffectInit, EffectSpec,
+    EffectState, InitCtx, OutputSpec, ParamError, ParameterSpec, SearchRequest, StartSensitivity,
+    ValueKind,
 };
 use crate::homogenize::voigt9;
 use crate::model::{add_shifts, RveModel};
@@ -507,10 +508,12 @@ impl Effect for Tether {
         &self,
         ctx: &Ctx,
         _state: &RveState,
-        du_start: &[f64],
-        df_start: &Matrix3<f64>,
+        start: &StartSensitivity,
+        _variables: &mut ChainVariables,
         out: &mut [f64],
+        _stress: &mut Matrix3<f64>,
     ) {
+        let (du_start, df_start) = (start.du, &start.df);
         // x_start = xₙ + (F − Fₙ)X: δx_start = δxₙ − δFₙ X.
         if !(self.dt > 0.0) {
             return;

@@ -358,6 +358,66 @@ fn the_material_point_rolls_back_bit_for_bit_with_cells_and_its_tangent_is_the_s
     );
 }
 
+/// Found through fmpy on the homeostasis scene (a 5 s communication step of five internal steps:
+/// dP/dF off by 20–800 %): a stress fiber formed inside a communication step takes its rest
+/// length from a state that depends on the step's F, and pulls with it in the later internal
+/// steps too; across a periodic face that rest length also changes P at fixed unknowns. The
+/// chained tangent carries both.
+#[test]
+fn the_tangent_of_a_step_carries_the_rest_lengths_of_stress_fibers_formed_inside_it() {
+    let g = network();
+    let text = CELLS
+        .replace("[protocol]\nkind = \"hold\"\nduration = 6.0\n", "")
+        .replace(
+            "time_step = 1.0",
+            "time_step = 0.25\nlinear_solver = \"lu\"",
+        );
+    let mut m = RveMaterialPoint::new(Simulation::new(scene(&text), &g).unwrap()).unwrap();
+    let formed = |m: &RveMaterialPoint| {
+        m.outputs()
+            .into_iter()
+            .find(|(n, _)| n == "cells.adhesions_formed")
+            .unwrap()
+            .1
+    };
+    let saved = m.snapshot();
+    let f = Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.002);
+    // Adhesions form at the starts of the later internal steps (the events of an interval are
+    // drawn at its end, from its converged state), from states that depend on F.
+    m.do_step(&f, 0.0, 0.25).unwrap();
+    let in_first = formed(&m);
+    m.restore(saved.as_ref()).unwrap();
+    m.do_step(&f, 0.0, 1.0).unwrap();
+    assert!(
+        formed(&m) > in_first,
+        "{in_first} adhesions in the first internal step, {} in all four",
+        formed(&m)
+    );
+    let a = m.tangent().unwrap();
+    let eps = 1e-5;
+    let mut worst: f64 = 0.0;
+    // Three normal columns and a shear one: each moves the rest lengths (the cost is 8
+    // steps of four internal steps per column).
+    for col in [0, 4, 8, 1] {
+        let mut ps = [Matrix3::zeros(); 2];
+        for (i, sign) in [1.0, -1.0].iter().enumerate() {
+            m.restore(saved.as_ref()).unwrap();
+            let mut fp = f;
+            fp[(col / 3, col % 3)] += sign * eps;
+            m.do_step(&fp, 0.0, 1.0).unwrap();
+            ps[i] = m.stress_pk1();
+        }
+        let fd = (ps[0] - ps[1]) / (2.0 * eps);
+        for row in 0..9 {
+            worst = worst.max((fd[(row / 3, row % 3)] - a[(row, col)]).abs() / a.amax());
+        }
+    }
+    assert!(
+        worst < 1e-4,
+        "tangent of a step of four internal steps vs rollback finite differences: {worst:.3e}"
+    );
+}
+
 #[test]
 fn disrupting_actomyosin_lets_every_adhesion_dissolve() {
     let g = network();

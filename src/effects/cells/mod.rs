@@ -28,8 +28,9 @@ use self::focal_adhesion::{contract, step_cluster, FocalAdhesion, IntegrinCluste
 use self::spots::ElementSpan;
 use super::spring::{self, End};
 use super::{
-    decode_effect_state, Assembly, Ctx, Effect, EffectGeometry, EffectInit, EffectSpec,
-    EffectState, InitCtx, OutputSpec, ParamError, ParameterSpec, SearchRequest, ValueKind,
+    decode_effect_state, Assembly, ChainVariables, Ctx, Effect, EffectGeometry, EffectInit,
+    EffectSpec, EffectState, InitCtx, OutputSpec, ParamError, ParameterSpec, SearchRequest,
+    StartSensitivity, ValueKind,
 };
 use crate::homogenize::voigt9;
 use crate::newton::ProblemError;
@@ -357,6 +358,12 @@ struct FormedRest {
     nodes: Vec<spring::NodeWeight>,
 }
 
+/// One integrin cluster's key: its adhesion's spot and its index (at most 64 clusters per
+/// adhesion, checked with the parameters), for its random streams and its chain variables.
+fn cluster_key(spot: u64, cluster: usize) -> u64 {
+    spot.wrapping_mul(64).wrapping_add(cluster as u64)
+}
+
 impl Cells {
     /// The effect with these parameters (cells placed in [`Effect::init`]).
     pub fn new(params: CellsParams) -> Self {
@@ -507,7 +514,7 @@ impl Cells {
             // 2. Cluster kinetics of the adhesions that existed at the start of the sub-step.
             for (fa, &len) in own.adhesions.iter_mut().zip(&lengths).take(existing) {
                 for (j, c) in fa.clusters.iter_mut().enumerate() {
-                    let entity = fa.spot.wrapping_mul(64).wrapping_add(j as u64);
+                    let entity = cluster_key(fa.spot, j);
                     let mut bind = ctx.stream("cells", entity, 4 * sub as u64 + 1);
                     let mut unbind = ctx.stream("cells", entity, 4 * sub as u64 + 2);
                     let ev = step_cluster(c, &kin, len, h, binding_dt, &mut bind, &mut unbind);
@@ -716,52 +723,68 @@ impl Effect for Cells {
         &self,
         ctx: &Ctx,
         state: &RveState,
-        du_start: &[f64],
-        df_start: &Matrix3<f64>,
+        start: &StartSensitivity,
+        variables: &mut ChainVariables,
         out: &mut [f64],
+        stress: &mut Matrix3<f64>,
     ) {
-        // Rest lengths taken from the start state, ℓ₀ = ℓ(sₙ) − ċΔt: δℓ₀ = tₙ·δ(x_spot − x_cell)ₙ,
-        // and the residual of a taut stress fiber changes by −k_SF·(±wₐ t)·δℓ₀.
-        if let Ok(s) = ctx.own::<CellsState>(state) {
-            let k = self.params.stress_fiber_stiffness;
-            for fr in &self.formed {
-                let Some(fa) = s.adhesions.get(fr.adhesion) else {
-                    continue;
-                };
-                let mut dl0 = 0.0;
-                for &(node, shift, w) in &fr.nodes {
-                    let dx = Vector3::new(
-                        du_start[6 * node],
-                        du_start[6 * node + 1],
-                        du_start[6 * node + 2],
-                    ) + df_start * ctx.model.lattice(&shift);
-                    dl0 += w * fr.direction.dot(&dx);
+        let (du_start, df_start) = (start.du, &start.df);
+        let column = start.column;
+        // Rest lengths taken from a start state, ℓ₀ = ℓ(sₙ) − ċΔt: δℓ₀ = tₙ·δ(x_spot − x_cell)ₙ,
+        // recorded for the rest of the interval (a fiber formed in its second step still pulls
+        // with that rest length in its last); the residual of a taut stress fiber changes by
+        // −k_SF·(±wₐ t)·δℓ₀; so do the forces at its image ends, hence P at fixed unknowns.
+        let Ok(s) = ctx.own::<CellsState>(state) else {
+            return;
+        };
+        for fr in &self.formed {
+            let Some(fa) = s.adhesions.get(fr.adhesion) else {
+                continue;
+            };
+            let mut dl0 = 0.0;
+            for &(node, shift, w) in &fr.nodes {
+                let dx = Vector3::new(
+                    du_start[6 * node],
+                    du_start[6 * node + 1],
+                    du_start[6 * node + 2],
+                ) + df_start * ctx.model.lattice(&shift);
+                dl0 += w * fr.direction.dot(&dx);
+            }
+            for &j in &fr.clusters {
+                variables.entry(cluster_key(fa.spot, j)).or_insert([0.0; 9])[column] = dl0;
+            }
+        }
+        let k = self.params.stress_fiber_stiffness;
+        for fa in &s.adhesions {
+            let (a, b) = self.ends(ctx, state, fa);
+            let len = spring::length(&a, &b);
+            if len == 0.0 {
+                continue;
+            }
+            let dl0: f64 = fa
+                .clusters
+                .iter()
+                .enumerate()
+                .filter(|(_, c)| c.bound > 0 && len > c.rest_length)
+                .filter_map(|(j, _)| variables.get(&cluster_key(fa.spot, j)))
+                .map(|d| d[column])
+                .sum();
+            if dl0 == 0.0 {
+                continue;
+            }
+            let t = (b.position - a.position) / len;
+            let g = t * (-k * dl0);
+            let signed = a
+                .nodes
+                .iter()
+                .map(|&(n, sh, w)| (n, sh, -w))
+                .chain(b.nodes.iter().copied());
+            for (node, shift, w) in signed {
+                for i in 0..3 {
+                    out[6 * node + i] += w * g[i];
                 }
-                let (a, b) = self.ends(ctx, state, fa);
-                let len = spring::length(&a, &b);
-                let taut = fr
-                    .clusters
-                    .iter()
-                    .filter(|&&j| {
-                        fa.clusters
-                            .get(j)
-                            .is_some_and(|c| c.bound > 0 && len > c.rest_length)
-                    })
-                    .count();
-                if taut == 0 || len == 0.0 {
-                    continue;
-                }
-                let t = (b.position - a.position) / len;
-                let g = t * (-k * taut as f64 * dl0);
-                let signed = a
-                    .nodes
-                    .iter()
-                    .map(|&(n, _, w)| (n, -w))
-                    .chain(b.nodes.iter().map(|&(n, _, w)| (n, w)));
-                for (node, w) in signed {
-                    for i in 0..3 {
-                        out[6 * node + i] += w * g[i];
-                    }
+                if shift != [0, 0, 0] {
+                    *stress += (w * g) * ctx.model.lattice(&shift).transpose();
                 }
             }
         }
