@@ -171,10 +171,11 @@ def test_state_rollback_is_bit_for_bit(model_description, unzipdir, vr, model):
     fmu.freeInstance()
 
 
-def _fd_tangent(fmu, state, inputs, base, outputs, t, h, eps):
-    """Central rollback finite differences of the step map: columns d(outputs)/d(inputs[k])."""
+def _fd_tangent(fmu, state, inputs, base, outputs, t, h, eps, columns=None):
+    """Central rollback finite differences of the step map: columns d(outputs)/d(inputs[k]) for
+    k in `columns` (default: all)."""
     cols = []
-    for k in range(len(base)):
+    for k in range(len(base)) if columns is None else columns:
         vals = []
         for sign in (1, -1):
             fmu.setFMUstate(state)
@@ -465,3 +466,71 @@ def test_the_shipped_network_gives_the_same_result_as_generating(model_descripti
     assert results[0][8] > 0
     assert np.array_equal(results[0].view(np.uint64), results[1].view(np.uint64))
     print(f"\n[rve] instantiate+initialise 40 um: shipped network {seconds[0]:.3f} s, generated {seconds[1]:.3f} s")
+
+
+# --- the RVE with cells -------------------------------------------------------------------------
+
+# One cell near the face x = 0 of the small test RVE (its adhesions reach across that face), a
+# dozen focal adhesions of six clusters: cheap, and every part of the cells' step map is there.
+SMALL_CELLS_SCENE = """
+description = "test: one cell in the 40 um test RVE"
+[rve]
+edge_length = 40.0
+concentration = 1.5
+seed = 1
+[effects.drag]
+viscosity = 6.9e-4
+[effects.cells]
+positions = [[4.0, 20.0, 20.0]]
+max_focal_adhesions = 12
+clusters_per_adhesion = 6
+binding_rate = 0.3
+stress_fiber_stiffness = 50.0
+contraction_speed = 0.2
+"""
+
+
+def test_with_cells_rollback_is_bit_for_bit_and_the_tangent_is_the_derivative_of_the_step(model_description, unzipdir, vr, tmp_path):
+    """From the reference state, a 1 s communication step of four internal steps in which focal
+    adhesions form (at the starts of the later internal steps, from states that depend on F):
+    Get/Set and Serialize/DeSerialize FMU state replay the step bit for bit, bonds included; and
+    the directional derivatives are the derivative of the step map with its bond set, measured by
+    rollback finite differences."""
+    scene = tmp_path / "cells.toml"
+    scene.write_text(SMALL_CELLS_SCENE)
+    fmu = slave(model_description, unzipdir, vr, "cells", model="rve", scene=str(scene), internal_time_step=0.25)
+    fv, pv = vrs(vr, F_NAMES), vrs(vr, P_NAMES)
+    counts = vrs(vr, ["cells.count", "cells.focal_adhesions", "cells.clusters", "cells.integrins", "cells.adhesions_formed"])
+    forces = vrs(vr, ["cells.tension", "cells.integrin_force_mean", "cells.integrin_force_max"])
+    f = np.eye(3)
+    f[2, 2] = 1.002
+    base = list(f.ravel())
+    state = fmu.getFMUstate()
+    blob = fmu.serializeFMUstate(state)
+
+    def step(x):
+        fmu.setReal(fv, x)
+        fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1.0)
+        return np.array(fmu.getReal(pv + forces)), fmu.getInteger(counts)
+
+    first = step(base)
+    assert first[1][0] == 1 and first[1][4] > 0 and first[0][9] > 0, first
+    assert fmu.getInteger(vrs(vr, ["internal_steps"])) == [4]
+    a = np.array([fmu.getDirectionalDerivative(pv, [fv[k]], [1.0]) for k in range(9)]).T
+    fmu.setFMUstate(state)
+    again = step(base)
+    restored = fmu.deSerializeFMUstate(blob)
+    fmu.setFMUstate(restored)
+    decoded = step(base)
+    for other in (again, decoded):
+        assert np.array_equal(other[0].view(np.uint64), first[0].view(np.uint64)) and other[1] == first[1]
+    eps = 1e-5
+    cols = [0, 4, 8, 1]
+    fd = _fd_tangent(fmu, state, fv, base, pv, 0.0, 1.0, eps, columns=cols)
+    err = np.max(np.abs(a[:, cols] - fd)) / np.max(np.abs(a))
+    print(f"\n[rve + cells] {first[1][4]} adhesions formed inside the step; dP/dF vs rollback FD: {err:.2e} of max |A| = {np.max(np.abs(a)):.3g} Pa")
+    assert err < 1e-4
+    fmu.freeFMUstate(state)
+    fmu.freeFMUstate(restored)
+    fmu.terminate()
+    fmu.freeInstance()
