@@ -20,9 +20,22 @@ case "$PROFILE" in
     test | dev) OUT_DIR="$TARGET_DIR/debug" ;;
     *) echo "HOMEOSTAT_PROFILE must be release, test or dev, not $PROFILE" >&2; exit 2 ;;
 esac
-
-cargo build --profile "$PROFILE" --lib --bin homeostat
-"$OUT_DIR/homeostat" pack --output fmu/Homeostat.fmu --library "$OUT_DIR/libhomeostat.so"
+LIBRARY="$OUT_DIR/libhomeostat.so"
+BINARY="$OUT_DIR/homeostat"
+# `cargo test` builds the library's cdylib too (target/debug/deps/libhomeostat.so) and the
+# binary, but a `cargo build --profile test` after it compiles the whole crate again: the test
+# build unifies the dev-dependencies' features into shared dependencies, so its units differ.
+# When both artifacts are newer than every source, pack those (minutes of CI); otherwise build.
+fresh() {
+    [ -f "$1" ] && [ -z "$(find src Cargo.toml Cargo.lock build.rs -newer "$1" -print -quit 2>/dev/null)" ]
+}
+if [ "$PROFILE" = test ] && fresh "$OUT_DIR/deps/libhomeostat.so" && fresh "$BINARY"; then
+    LIBRARY="$OUT_DIR/deps/libhomeostat.so"
+    echo "test-python.sh: packing the library and binary cargo test built ($LIBRARY)"
+else
+    cargo build --profile "$PROFILE" --lib --bin homeostat
+fi
+"$BINARY" pack --output fmu/Homeostat.fmu --library "$LIBRARY"
 ./scripts/python-env.sh
 
 status=0
