@@ -64,6 +64,32 @@ pub struct RveConfig {
     pub elements_per_fiber: usize,
     /// Element interpolation: `"quadratic"` (3-node, default) or `"linear"` (2-node).
     pub element: ElementKind,
+    /// Stopping rule of the generator's annealing: the move cap per network node
+    /// (dimensionless, > 0). Default [`crate::network::DEFAULT_MOVES_PER_NODE`] (200).
+    pub anneal_moves_per_node: f64,
+    /// Stopping rule of the generator's annealing: stop once the energy E (Eq. A5 plus the
+    /// concentration term, dimensionless) falls below this (≥ 0). Default
+    /// [`crate::network::DEFAULT_ENERGY_THRESHOLD`] (0: never; the move cap stops it).
+    pub anneal_energy_threshold: f64,
+}
+
+impl RveConfig {
+    /// The generator configuration of a generated network: the paper's targets for this cube,
+    /// with the scene's annealing stopping rule.
+    pub fn generator_config(&self) -> crate::network::GeneratorConfig {
+        let mut cfg =
+            crate::network::GeneratorConfig::cube(self.concentration, self.edge_length, self.seed);
+        cfg.anneal.moves_per_node = Some(self.anneal_moves_per_node);
+        cfg.anneal.energy_threshold = Some(self.anneal_energy_threshold);
+        cfg
+    }
+
+    /// Whether the annealing stopping rule is the default one, so that a network generated
+    /// with the defaults (a shipped one) is this scene's network.
+    pub fn default_annealing(&self) -> bool {
+        self.anneal_moves_per_node == crate::network::DEFAULT_MOVES_PER_NODE
+            && self.anneal_energy_threshold == crate::network::DEFAULT_ENERGY_THRESHOLD
+    }
 }
 
 impl Default for RveConfig {
@@ -75,6 +101,8 @@ impl Default for RveConfig {
             network_file: None,
             elements_per_fiber: 1,
             element: ElementKind::Quadratic,
+            anneal_moves_per_node: crate::network::DEFAULT_MOVES_PER_NODE,
+            anneal_energy_threshold: crate::network::DEFAULT_ENERGY_THRESHOLD,
         }
     }
 }
@@ -210,6 +238,10 @@ pub struct SolverConfig {
     pub max_iterations: usize,
     /// Linear solver: `"ldlt_gmres"` (default) or `"lu"`.
     pub linear_solver: LinearSolverKind,
+    /// GMRES of `ldlt_gmres`: target relative residual ‖K·x − b‖/‖b‖ of each linear solve
+    /// (dimensionless, in (0, 1)); not used by `lu`. Default 1e-10
+    /// ([`crate::linear_solver::KrylovConfig`]).
+    pub krylov_tolerance: f64,
     /// Mixed (stress) control: tolerances and outer iterations.
     pub mixed: MixedControlConfig,
 }
@@ -223,6 +255,7 @@ impl Default for SolverConfig {
             increment_tolerance: 1e-10,
             max_iterations: 25,
             linear_solver: LinearSolverKind::LdltGmres,
+            krylov_tolerance: crate::linear_solver::KrylovConfig::default().tolerance,
             mixed: MixedControlConfig::default(),
         }
     }
@@ -1123,6 +1156,20 @@ impl Scene {
             r.elements_per_fiber as u64,
             "beam elements per fiber",
         )?;
+        positive(
+            &["rve", "anneal_moves_per_node"],
+            r.anneal_moves_per_node,
+            "annealing moves per network node",
+        )?;
+        if !(r.anneal_energy_threshold.is_finite() && r.anneal_energy_threshold >= 0.0) {
+            return Err(Problem::at(
+                vec![key("rve"), key("anneal_energy_threshold")],
+                format!(
+                    "must be finite and ≥ 0 (the annealing energy, dimensionless), got {}",
+                    r.anneal_energy_threshold
+                ),
+            ));
+        }
         if let Some(p) = &r.network_file {
             if p.as_os_str().is_empty() {
                 return Err(Problem::at(
@@ -1159,6 +1206,15 @@ impl Scene {
             s.increment_tolerance,
             "µm, rad",
         )?;
+        if !(s.krylov_tolerance > 0.0 && s.krylov_tolerance < 1.0) {
+            return Err(Problem::at(
+                vec![key("solver"), key("krylov_tolerance")],
+                format!(
+                    "must lie strictly between 0 and 1 (a relative residual), got {}",
+                    s.krylov_tolerance
+                ),
+            ));
+        }
         at_least_one(
             &["solver", "max_iterations"],
             s.max_iterations as u64,

@@ -19,7 +19,7 @@ use crate::beam::{BeamSection, Interpolation};
 use crate::control::{ControlError, LoadReport, RveSolver, StressMask};
 use crate::homogenize::cauchy_stress;
 use crate::model::{check_deformation_gradient, Discretisation, RveGeometry};
-use crate::network::{self, GeneratorConfig, Network};
+use crate::network::{self, Network};
 use crate::newton::NewtonConfig;
 use crate::rve::Rve;
 use crate::scene::{Component, ElementKind, LinearSolverKind, Protocol, Scene, SceneError};
@@ -272,13 +272,9 @@ pub fn scene_network(
         Some(path) => {
             Network::read_json(&path).map_err(|e| SimulationError::Network(e.to_string()))
         }
-        None => {
-            let r = &scene.rve;
-            let cfg = GeneratorConfig::cube(r.concentration, r.edge_length, r.seed);
-            network::generate(&cfg, progress)
-                .map(|(n, _)| n)
-                .map_err(|e| SimulationError::Network(e.to_string()))
-        }
+        None => network::generate(&scene.rve.generator_config(), progress)
+            .map(|(n, _)| n)
+            .map_err(|e| SimulationError::Network(e.to_string())),
     }
 }
 
@@ -286,7 +282,13 @@ pub fn scene_network(
 pub fn newton_config(scene: &Scene) -> NewtonConfig {
     let s = &scene.solver;
     let base = match s.linear_solver {
-        LinearSolverKind::LdltGmres => NewtonConfig::network(),
+        LinearSolverKind::LdltGmres => {
+            let mut c = NewtonConfig::network();
+            if let Some(k) = c.linear_solver.krylov.as_mut() {
+                k.tolerance = s.krylov_tolerance;
+            }
+            c
+        }
         LinearSolverKind::Lu => NewtonConfig::default(),
     };
     NewtonConfig {

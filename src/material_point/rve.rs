@@ -372,7 +372,10 @@ impl RveMaterialPoint {
                         scene.rve.seed,
                     ))
                 })
-                .filter(|f| f.is_file() && scene.rve.network_file.is_none());
+                // A shipped network was annealed with the default stopping rule.
+                .filter(|f| {
+                    f.is_file() && scene.rve.network_file.is_none() && scene.rve.default_annealing()
+                });
             match shipped {
                 Some(file) => {
                     Network::read_json(&file).map_err(|e| invalid("network_file", e.to_string()))?

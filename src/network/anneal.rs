@@ -38,6 +38,14 @@ use rand_chacha::ChaCha8Rng;
 use super::descriptors::{BinnedCvm, CosineDistribution, LengthDistribution};
 use super::io::{Fiber, Network, NetworkError};
 
+/// Default move cap of the annealing, per network node (dimensionless): the stopping rule that
+/// ends the default schedule (the energy is still falling slowly there; docs/ACCURACY.md).
+pub const DEFAULT_MOVES_PER_NODE: f64 = 200.0;
+
+/// Default energy threshold of the annealing (dimensionless, on E of Eq. A5 plus the
+/// concentration term): 0, never reached, so the move cap or the stall rule stops it.
+pub const DEFAULT_ENERGY_THRESHOLD: f64 = 0.0;
+
 /// Parameters of the annealing (units in the field docs).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AnnealConfig {
@@ -106,8 +114,8 @@ impl AnnealConfig {
             min_fiber_fraction: 1e-3,
             cooling: 0.95,
             moves_per_stage: (n_nodes as u64 / 4).max(1000),
-            max_moves: 200 * n_nodes as u64,
-            energy_threshold: 0.0,
+            max_moves: (DEFAULT_MOVES_PER_NODE * n_nodes as f64).round() as u64,
+            energy_threshold: DEFAULT_ENERGY_THRESHOLD,
             frozen_stages: 30,
             stall_min_stages: 100,
             stall_window: 20,

@@ -32,7 +32,10 @@ use std::time::Instant;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-pub use anneal::{AnnealConfig, AnnealOutcome, EnergySample, StopReason};
+pub use anneal::{
+    AnnealConfig, AnnealOutcome, EnergySample, StopReason, DEFAULT_ENERGY_THRESHOLD,
+    DEFAULT_MOVES_PER_NODE,
+};
 pub use descriptors::{Connectivity, CosineDistribution, LengthDistribution};
 pub use io::{Fiber, GeneratorInfo, Network, NetworkError};
 pub use valency::{ValencyPartners, ValencyTarget};

@@ -61,6 +61,21 @@ pub const NAMED: &[NamedKnob] = &[
         about: "linear solver: ldlt_gmres or lu",
     },
     NamedKnob {
+        name: "krylov_tol",
+        key: Some("solver.krylov_tolerance"),
+        about: "GMRES relative residual of ldlt_gmres's linear solves",
+    },
+    NamedKnob {
+        name: "anneal_moves",
+        key: Some("rve.anneal_moves_per_node"),
+        about: "network generator: annealing move cap per node (its stopping rule)",
+    },
+    NamedKnob {
+        name: "anneal_threshold",
+        key: Some("rve.anneal_energy_threshold"),
+        about: "network generator: annealing energy threshold (its other stopping rule)",
+    },
+    NamedKnob {
         name: "edge",
         key: Some("rve.edge_length"),
         about: "edge length of the generated cubic RVE (µm)",
@@ -242,6 +257,14 @@ mod tests {
         assert_eq!(t["rve"]["elements_per_fiber"].as_integer(), Some(4));
         assert!(d.apply("[rve]\n", "linear").is_err());
         assert_eq!(Knob::parse("seeds").unwrap(), Knob::Seeds);
+        assert_eq!(
+            Knob::parse("krylov_tol").unwrap(),
+            Knob::Keys(vec![key("solver.krylov_tolerance")])
+        );
+        assert_eq!(
+            Knob::parse("anneal_moves").unwrap(),
+            Knob::Keys(vec![key("rve.anneal_moves_per_node")])
+        );
         assert_eq!(
             Knob::parse("effects.crosslinkers.spot_spacing").unwrap(),
             Knob::Keys(vec![key("effects.crosslinkers.spot_spacing")])

@@ -392,6 +392,26 @@ fn out_of_range_values() {
         "solver.max_iterations",
         "at least 1",
     );
+    for bad in ["0.0", "1.0", "-1e-8", "nan"] {
+        assert_error(
+            &format!("[solver]\nkrylov_tolerance = {bad}\n"),
+            2,
+            "solver.krylov_tolerance",
+            "between 0 and 1",
+        );
+    }
+    assert_error(
+        "[rve]\nanneal_moves_per_node = 0\n",
+        2,
+        "rve.anneal_moves_per_node",
+        "positive",
+    );
+    assert_error(
+        "[rve]\nanneal_energy_threshold = -0.1\n",
+        2,
+        "rve.anneal_energy_threshold",
+        "≥ 0",
+    );
     assert_error(
         "[solver.mixed]\nstress_abs = 0.0\n",
         2,

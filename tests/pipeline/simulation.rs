@@ -355,3 +355,54 @@ fn a_cancelled_step_leaves_the_last_completed_state() {
     sim.step().unwrap();
     assert_eq!(state_bits(&sim), state_bits(&reference));
 }
+
+/// The scene keys of the generator's annealing stopping rule reach the generator: the defaults
+/// build the generator's own default network bit for bit, a move cap of 5 per node stops at
+/// 5 × N moves, and an energy threshold of 1 stops on the threshold within the first half of
+/// the default schedule (at this size E falls from ~5 after the valency step to ~0.2 over its
+/// 200 × N moves, passing 1 after ~30 % of them). 40 µm at 1.5 mg/ml: 308 nodes.
+#[test]
+fn annealing_keys_set_the_generators_stopping_rule() {
+    use homeostat::network::{self, GeneratorConfig, StopReason};
+    use homeostat::simulation::scene_network;
+    let mut scene = Scene::from_toml_str("[rve]\nedge_length = 40.0\nseed = 2\n", "test").unwrap();
+    let own = network::generate(&GeneratorConfig::cube(1.5, 40.0, 2), None)
+        .unwrap()
+        .0;
+    assert_eq!(
+        scene_network(&scene, std::path::Path::new("."), None).unwrap(),
+        own
+    );
+
+    scene.rve.anneal_moves_per_node = 5.0;
+    let (capped, report) = network::generate(&scene.rve.generator_config(), None).unwrap();
+    assert_eq!(report.anneal.stop, StopReason::MoveCap);
+    assert_eq!(report.anneal.moves, 5 * report.nodes as u64);
+    assert_ne!(capped.nodes, own.nodes);
+
+    scene.rve.anneal_moves_per_node = network::DEFAULT_MOVES_PER_NODE;
+    scene.rve.anneal_energy_threshold = 1.0;
+    let (_, report) = network::generate(&scene.rve.generator_config(), None).unwrap();
+    assert_eq!(report.anneal.stop, StopReason::EnergyThreshold);
+    assert!(report.anneal.moves < 200 * report.nodes as u64 / 2);
+}
+
+/// `solver.krylov_tolerance` is the GMRES tolerance of the Newton iterations' linear solves
+/// (default: the solver's own, so a scene without the key solves as before).
+#[test]
+fn krylov_tolerance_reaches_the_linear_solver() {
+    use homeostat::newton::NewtonConfig;
+    use homeostat::simulation::newton_config;
+    let tol = |s: &Scene| newton_config(s).linear_solver.krylov.unwrap().tolerance;
+    let mut scene = Scene::default();
+    assert_eq!(
+        tol(&scene),
+        NewtonConfig::network()
+            .linear_solver
+            .krylov
+            .unwrap()
+            .tolerance
+    );
+    scene.solver.krylov_tolerance = 1e-4;
+    assert_eq!(tol(&scene), 1e-4);
+}

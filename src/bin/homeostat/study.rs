@@ -16,8 +16,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 /// Arguments of `homeostat study`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The knob: a named one (elements, element, dt, fmu_step, newton_tol, increment_tol,
-    /// linear_solver, edge, seeds, chemistry_substeps, search_skin, spot_spacing) or any dotted
+    /// The knob: a named one (elements, element, discretisation, dt, fmu_step, newton_tol,
+    /// increment_tol, linear_solver, krylov_tol, anneal_moves, anneal_threshold, edge, seeds,
+    /// chemistry_substeps, search_skin, spot_spacing) or any dotted
     /// scene key (solver.time_step, effects.cells.binding_rate, …).
     #[arg(value_name = "KNOB")]
     knob: String,
