@@ -269,4 +269,23 @@ fn the_material_point_gives_bitwise_equal_results_with_and_without_the_shipped_n
         bits(&generated.1),
         "a shipped network must be read when present"
     );
+
+    // ... but not by a scene whose annealing stops otherwise (the shipped networks are annealed
+    // with the default rule): with the decoy in place, such a scene generates its own network,
+    // so its P after the step is neither the decoy's nor the default network's.
+    let default_text = PRESETS.iter().find(|(n, _)| *n == "default").unwrap().1;
+    let key = ["rve".to_string(), "anneal_moves_per_node".to_string()];
+    let text = homeostat::study::knob::set_key(default_text, &key, "5").unwrap();
+    let scene = other.path().join("anneal5.toml");
+    std::fs::write(&scene, text).unwrap();
+    let mut p = parameters(&spec, Some(other.path().to_path_buf()));
+    p.set("scene", ParamValue::String(scene.display().to_string()));
+    let annealed5 = step(&p);
+    assert!(annealed5.1.iter().all(|v| v.is_finite()));
+    assert_ne!(
+        bits(&annealed5.1),
+        bits(&decoyed.1),
+        "read the shipped file"
+    );
+    assert_ne!(bits(&annealed5.1), bits(&generated.1));
 }
