@@ -297,6 +297,35 @@ fn cells_resume_bit_for_bit_and_do_not_depend_on_the_thread_count() {
     assert_eq!(resumed.stress().unwrap(), one.2);
 }
 
+/// The largest |A − finite differences| / max |A| over the given columns of the tangent `a` of a
+/// 1 s step from `saved` at time `t` under `f`, by central rollback differences (ε = 1e-5).
+fn rollback_difference_error(
+    m: &mut RveMaterialPoint,
+    saved: &dyn homeostat::material_point::ModelSnapshot,
+    f: &Matrix3<f64>,
+    t: f64,
+    a: &homeostat::material_point::Tangent,
+    columns: impl IntoIterator<Item = usize>,
+) -> f64 {
+    let eps = 1e-5;
+    let mut worst: f64 = 0.0;
+    for col in columns {
+        let mut ps = [Matrix3::zeros(); 2];
+        for (i, sign) in [1.0, -1.0].iter().enumerate() {
+            m.restore(saved).unwrap();
+            let mut fp = *f;
+            fp[(col / 3, col % 3)] += sign * eps;
+            m.do_step(&fp, t, 1.0).unwrap();
+            ps[i] = m.stress_pk1();
+        }
+        let fd = (ps[0] - ps[1]) / (2.0 * eps);
+        for row in 0..9 {
+            worst = worst.max((fd[(row / 3, row % 3)] - a[(row, col)]).abs() / a.amax());
+        }
+    }
+    worst
+}
+
 #[test]
 fn the_material_point_rolls_back_bit_for_bit_with_cells_and_its_tangent_is_the_step_derivative() {
     let g = network();
@@ -336,22 +365,7 @@ fn the_material_point_rolls_back_bit_for_bit_with_cells_and_its_tangent_is_the_s
     assert_eq!((m.stress_pk1(), m.outputs()), (p, out));
     // The tangent with the step's bond set against rollback finite differences (the events of the
     // step are drawn at its start from the saved state, the same for every perturbation).
-    let eps = 1e-5;
-    let mut worst: f64 = 0.0;
-    for col in 0..9 {
-        let mut ps = [Matrix3::zeros(); 2];
-        for (i, sign) in [1.0, -1.0].iter().enumerate() {
-            m.restore(saved.as_ref()).unwrap();
-            let mut fp = f2;
-            fp[(col / 3, col % 3)] += sign * eps;
-            m.do_step(&fp, 4.0, 1.0).unwrap();
-            ps[i] = m.stress_pk1();
-        }
-        let fd = (ps[0] - ps[1]) / (2.0 * eps);
-        for row in 0..9 {
-            worst = worst.max((fd[(row / 3, row % 3)] - a[(row, col)]).abs() / a.amax());
-        }
-    }
+    let worst = rollback_difference_error(&mut m, saved.as_ref(), &f2, 4.0, &a, 0..9);
     assert!(
         worst < 1e-4,
         "tangent with cells vs rollback finite differences: {worst:.3e}"
@@ -394,24 +408,9 @@ fn the_tangent_of_a_step_carries_the_rest_lengths_of_stress_fibers_formed_inside
         formed(&m)
     );
     let a = m.tangent().unwrap();
-    let eps = 1e-5;
-    let mut worst: f64 = 0.0;
     // Three normal columns and a shear one: each moves the rest lengths (the cost is 8
     // steps of four internal steps per column).
-    for col in [0, 4, 8, 1] {
-        let mut ps = [Matrix3::zeros(); 2];
-        for (i, sign) in [1.0, -1.0].iter().enumerate() {
-            m.restore(saved.as_ref()).unwrap();
-            let mut fp = f;
-            fp[(col / 3, col % 3)] += sign * eps;
-            m.do_step(&fp, 0.0, 1.0).unwrap();
-            ps[i] = m.stress_pk1();
-        }
-        let fd = (ps[0] - ps[1]) / (2.0 * eps);
-        for row in 0..9 {
-            worst = worst.max((fd[(row / 3, row % 3)] - a[(row, col)]).abs() / a.amax());
-        }
-    }
+    let worst = rollback_difference_error(&mut m, saved.as_ref(), &f, 0.0, &a, [0, 4, 8, 1]);
     assert!(
         worst < 1e-4,
         "tangent of a step of four internal steps vs rollback finite differences: {worst:.3e}"
