@@ -9,6 +9,7 @@ mod crosslinkers;
 mod effects;
 mod effects_off;
 mod output;
+mod rollback;
 mod scene;
 mod simulation;
 mod study;
