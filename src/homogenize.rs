@@ -167,7 +167,7 @@ impl Rve {
                         v,
                         col,
                         &mut stress,
-                    );
+                    )?;
                 }
                 for i in 0..3 {
                     for j in 0..3 {

@@ -364,7 +364,7 @@ impl Effect for Drag {
         _variables: &mut ChainVariables,
         out: &mut [f64],
         _stress: &mut Matrix3<f64>,
-    ) {
+    ) -> Result<(), ProblemError> {
         let (du_start, df_start) = (start.du, &start.df);
         // r = [C(sₙ)(x − xₛ) ; C_r(sₙ) θ]/Δt with xₛ = xₙ + (F − Fₙ)X and θ = log(R Rₙ⁻¹):
         // δxₛ = δxₙ − δFₙ X, δθ = −J_r⁻¹(θ) δφₙ (Rₙ ← exp(δφₙ) Rₙ), and the tensors vary with
@@ -375,7 +375,7 @@ impl Effect for Drag {
             || self.translational.len() != nf
             || self.start_chords.len() != model.elements.len()
         {
-            return;
+            return Ok(());
         }
         count();
         let inv_dt = 1.0 / self.dt;
@@ -419,6 +419,7 @@ impl Effect for Drag {
                 }
             }
         }
+        Ok(())
     }
 
     fn end_step(&mut self, ctx: &Ctx, state: &mut RveState) -> Result<(), ProblemError> {

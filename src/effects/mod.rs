@@ -296,7 +296,8 @@ pub trait Effect: Send + Sync + std::fmt::Debug {
     /// time steps. Where such a variable changes the forces at image ends (an element across
     /// a periodic face), it changes P at fixed unknowns too: the effect adds that change of
     /// Σ r ⊗ (L∘n) over the image ends (pN·µm, the RVE divides by V₀) to `stress`. Effects
-    /// whose step does not remember its start add nothing.
+    /// whose step does not remember its start add nothing. An error (a linker whose perturbed
+    /// reference is not a valid element) fails the tangent.
     fn add_start_coupling(
         &self,
         _ctx: &Ctx,
@@ -305,7 +306,8 @@ pub trait Effect: Send + Sync + std::fmt::Debug {
         _variables: &mut ChainVariables,
         _out: &mut [f64],
         _stress: &mut Matrix3<f64>,
-    ) {
+    ) -> Result<(), ProblemError> {
+        Ok(())
     }
 
     /// End of a converged solver step: `state` is the new converged state; the effect may

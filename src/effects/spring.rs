@@ -115,6 +115,34 @@ pub fn add_axial(
         .map_err(|e| ProblemError(e.to_string()))
 }
 
+/// Adds the change `g` (pN) of the force an axial element exerts on end `b` (−g on end `a`) at
+/// fixed unknowns — from a change of an internal variable such as its rest length — to the
+/// nodal residual `out` (the RVE's DOF layout), and its change of Σ r ⊗ (L∘n) over the ends'
+/// image nodes to `stress` (pN·µm; see [`crate::effects::Effect::add_start_coupling`]).
+pub fn add_force_change(
+    model: &RveModel,
+    a: &End,
+    b: &End,
+    g: &Vector3<f64>,
+    out: &mut [f64],
+    stress: &mut Matrix3<f64>,
+) {
+    let signed = a
+        .nodes
+        .iter()
+        .map(|&(n, s, w)| (n, s, -w))
+        .chain(b.nodes.iter().copied());
+    for (node, shift, w) in signed {
+        let f = g * w;
+        for i in 0..3 {
+            out[6 * node + i] += f[i];
+        }
+        if shift != [0, 0, 0] {
+            *stress += f * model.lattice(&shift).transpose();
+        }
+    }
+}
+
 /// Distance ℓ between the ends (µm).
 pub fn length(a: &End, b: &End) -> f64 {
     (b.position - a.position).norm()

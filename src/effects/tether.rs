@@ -512,11 +512,11 @@ impl Effect for Tether {
         _variables: &mut ChainVariables,
         out: &mut [f64],
         _stress: &mut Matrix3<f64>,
-    ) {
+    ) -> Result<(), ProblemError> {
         let (du_start, df_start) = (start.du, &start.df);
         // x_start = xₙ + (F − Fₙ)X: δx_start = δxₙ − δFₙ X.
         if !(self.dt > 0.0) {
-            return;
+            return Ok(());
         }
         let zeta = self.params.particle_drag / self.dt;
         let p = self.particle;
@@ -525,6 +525,7 @@ impl Effect for Tether {
         for i in 0..3 {
             out[6 * p + i] -= zeta * ds[i];
         }
+        Ok(())
     }
 
     fn outputs(&self, ctx: &Ctx, state: &RveState) -> Vec<f64> {

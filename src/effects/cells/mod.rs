@@ -727,16 +727,14 @@ impl Effect for Cells {
         variables: &mut ChainVariables,
         out: &mut [f64],
         stress: &mut Matrix3<f64>,
-    ) {
+    ) -> Result<(), ProblemError> {
         let (du_start, df_start) = (start.du, &start.df);
         let column = start.column;
         // Rest lengths taken from a start state, ℓ₀ = ℓ(sₙ) − ċΔt: δℓ₀ = tₙ·δ(x_spot − x_cell)ₙ,
         // recorded for the rest of the interval (a fiber formed in its second step still pulls
         // with that rest length in its last); the residual of a taut stress fiber changes by
         // −k_SF·(±wₐ t)·δℓ₀; so do the forces at its image ends, hence P at fixed unknowns.
-        let Ok(s) = ctx.own::<CellsState>(state) else {
-            return;
-        };
+        let s = ctx.own::<CellsState>(state)?;
         for fr in &self.formed {
             let Some(fa) = s.adhesions.get(fr.adhesion) else {
                 continue;
@@ -773,23 +771,10 @@ impl Effect for Cells {
                 continue;
             }
             let t = (b.position - a.position) / len;
-            let g = t * (-k * dl0);
-            let signed = a
-                .nodes
-                .iter()
-                .map(|&(n, sh, w)| (n, sh, -w))
-                .chain(b.nodes.iter().copied());
-            for (node, shift, w) in signed {
-                for i in 0..3 {
-                    out[6 * node + i] += w * g[i];
-                }
-                if shift != [0, 0, 0] {
-                    *stress += (w * g) * ctx.model.lattice(&shift).transpose();
-                }
-            }
+            spring::add_force_change(ctx.model, &a, &b, &(t * (-k * dl0)), out, stress);
         }
         if !(self.dt > 0.0) {
-            return;
+            return Ok(());
         }
         let zeta = self.drag() / self.dt;
         for node in ctx.points.clone() {
@@ -802,6 +787,7 @@ impl Effect for Cells {
                 out[6 * node + i] -= zeta * ds[i];
             }
         }
+        Ok(())
     }
 
     fn outputs(&self, ctx: &Ctx, state: &RveState) -> Vec<f64> {
