@@ -13,6 +13,8 @@ use homeostat::scene::Scene;
 use homeostat::simulation::{Checkpoint, Simulation};
 use homeostat::state::RveState;
 
+use super::rollback::rollback_difference_error;
+
 fn scene(text: &str) -> Scene {
     Scene::from_toml_str(text, "crosslinkers.toml").unwrap()
 }
@@ -346,6 +348,59 @@ fn the_material_point_rolls_back_bit_for_bit_with_linkers_forming_and_breaking()
     m.restore(decoded.as_ref()).unwrap();
     m.do_step(&f2, 2.0, 1.0).unwrap();
     assert_eq!((m.stress_pk1(), m.outputs()), (p, out));
+}
+
+/// A linker formed inside a communication step takes its reference — the spots' positions and
+/// triads, or the truss's rest length — from the converged state its internal step began from,
+/// which depends on the step's F, and keeps it in the later internal steps; across a periodic
+/// face it also changes P at fixed unknowns. The chained tangent carries both, for either joint
+/// (without them dP/dF was off by 3.6e-2 (beam) and 1.6e-2 (truss) of max |A|; with them 5e-8).
+#[test]
+fn the_tangent_of_a_step_carries_the_references_of_linkers_formed_inside_it() {
+    // A smaller network than the others' (cost: 12 steps of four internal steps per joint).
+    let g = model::random_geometry(60, Vector3::new(16.0, 16.0, 16.0), 4, 7);
+    for joint in ["truss = false", "truss = true"] {
+        let full = text(&format!("{joint}\nunbinding_rate = 0.0"), 0.0);
+        let (head, tail) = full.split_at(full.find("[protocol]").unwrap());
+        let t = format!("{head}{}", &tail[tail.find("[solver]").unwrap()..])
+            .replace(
+                "time_step = 1.0",
+                "time_step = 0.25\nlinear_solver = \"lu\"",
+            )
+            .replace("binding_rate = 0.2", "binding_rate = 0.02");
+        let mut m = RveMaterialPoint::new(Simulation::new(scene(&t), &g).unwrap()).unwrap();
+        let formed = |m: &RveMaterialPoint| {
+            m.outputs()
+                .into_iter()
+                .find(|(n, _)| n == "crosslinkers.formed")
+                .unwrap()
+                .1
+        };
+        // One undeformed step first (linkers form in it), so that the step under test, a small
+        // increment of F, converges without cuts.
+        m.do_step(&Matrix3::identity(), 0.0, 1.0).unwrap();
+        let saved = m.snapshot();
+        let f = Matrix3::new(1.0, 0.0, 0.002, 0.0, 1.0, 0.0, 0.0, 0.0, 1.001);
+        // The events of an interval are drawn at its end, so the linkers of the later internal
+        // steps form from states that depend on F.
+        m.do_step(&f, 1.0, 0.25).unwrap();
+        let in_first = formed(&m);
+        m.restore(saved.as_ref()).unwrap();
+        m.do_step(&f, 1.0, 1.0).unwrap();
+        assert!(
+            formed(&m) >= in_first + 4.0,
+            "{joint}: {in_first} linkers formed by the first internal step, {} by the last",
+            formed(&m)
+        );
+        let a = m.tangent().unwrap();
+        // The three normal columns and the shear one the step applies.
+        let worst = rollback_difference_error(&mut m, saved.as_ref(), &f, 1.0, &a, [0, 4, 8, 2]);
+        assert!(
+            worst < 1e-6,
+            "{joint}: tangent of a step of four internal steps vs rollback finite differences: \
+             {worst:.3e}"
+        );
+    }
 }
 
 #[test]

@@ -16,6 +16,14 @@
 //!
 //! Pin joint (the truss option). An axial bar W = ½ EA (ℓ − L₀)²/L₀ between the two points,
 //! L₀ the distance at formation (exact tangent, [`crate::effects::spring`]).
+//!
+//! The reference as a function of the state it formed in ([`ReferenceMap`]): d = x_b − x_a
+//! moves with the hosts' nodes and, through the image shifts, with F, δd = Σ N_b(δx + δF·L∘n) −
+//! Σ Nₐ(δx + δF·L∘n); the triads turn by δφ = Σ Tᵢ δθᵢ. How the forces at the current state
+//! change with it: for the truss exactly, ∂W′/∂L₀ = −EAℓ/L₀², δL₀ = d·δd/L₀; for the beam by
+//! central differences of its end forces over the reference (relative step 10⁻⁶; error ~10⁻⁹
+//! against the exact directional derivatives of the unit test, docs/MODEL.md §5), as the
+//! reference enters the beam through its construction, which has no dual numbers.
 
 use nalgebra::{DMatrix, Matrix3, Quaternion, UnitQuaternion, Vector3};
 
@@ -28,6 +36,13 @@ use crate::state::RveState;
 
 /// Step of the central differences of the spin Jacobians (rad).
 const SPIN_STEP: f64 = 1e-5;
+
+/// Relative step of the central differences over a rigid linker's reference: the largest of
+/// |δd|/|d|, |δφₐ|, |δφ_b| (rad) of the perturbation.
+const REFERENCE_STEP: f64 = 1e-6;
+
+/// The components of a linker's reference variation: δd (µm, 3), then δφₐ and δφ_b (rad, 3 each).
+pub const REFERENCE_COMPONENTS: usize = 9;
 
 /// A bound crosslinker (persistent state).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -83,6 +98,104 @@ fn host(model: &RveModel, state: &RveState, element: usize, xi: f64, shift: &[i3
         element,
         xi,
     }
+}
+
+/// J: the hosts' nodal variations → the linker's end variations (12 × 6·nodes), δx = Σ Nᵢ δxᵢ,
+/// δθ = Σ Tᵢ δθᵢ per end.
+fn jacobian(hosts: [&Host; 2]) -> DMatrix<f64> {
+    let m = 6 * hosts.iter().map(|h| h.nodes.len()).sum::<usize>();
+    let mut jac = DMatrix::<f64>::zeros(12, m);
+    let mut col = 0;
+    for (e, h) in hosts.iter().enumerate() {
+        for k in 0..h.nodes.len() {
+            let t = h.point.spin_jacobian[k];
+            for i in 0..3 {
+                jac[(6 * e + i, col + i)] = h.point.shape[k];
+                for j in 0..3 {
+                    jac[(6 * e + 3 + i, col + 3 + j)] = t[(i, j)];
+                }
+            }
+            col += 6;
+        }
+    }
+    jac
+}
+
+/// A host node of a linker's end as its reference sees it: node, image shift (end b's through
+/// the linker's), shape function Nᵢ and spin Jacobian Tᵢ at the spot.
+type ReferenceNode = (usize, [i32; 3], f64, Matrix3<f64>);
+
+/// How a linker's reference depends on the state it formed in: the host nodes of each end.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReferenceMap {
+    ends: [Vec<ReferenceNode>; 2],
+}
+
+impl ReferenceMap {
+    /// The reference variation (δd µm, δφₐ, δφ_b rad; [`REFERENCE_COMPONENTS`] values) for the
+    /// nodal variation `du` (µm, rad as spatial spins; the RVE's DOF layout) and `df` of F.
+    pub fn variation(&self, model: &RveModel, du: &[f64], df: &Matrix3<f64>) -> [f64; 9] {
+        let mut v = [0.0; REFERENCE_COMPONENTS];
+        for (e, (end, sign)) in self.ends.iter().zip([-1.0, 1.0]).enumerate() {
+            for &(node, shift, n, t) in end {
+                let dof = |off: usize| Vector3::from_fn(|i, _| du[6 * node + off + i]);
+                let dx = (dof(0) + df * model.lattice(&shift)) * (sign * n);
+                let dphi = t * dof(3);
+                for i in 0..3 {
+                    v[i] += dx[i];
+                    v[3 + 3 * e + i] += dphi[i];
+                }
+            }
+        }
+        v
+    }
+}
+
+/// The linker with its reference moved by `h`·`dref` (δd, δφₐ, δφ_b: d + hδd, exp(hδφ)·Λ).
+fn moved_reference(l: &Linker, h: f64, dref: &[f64; 9]) -> Linker {
+    let mut moved = l.clone();
+    for i in 0..3 {
+        moved.reference[i] += h * dref[i];
+    }
+    for e in 0..2 {
+        let spin = Vector3::from_fn(|i, _| h * dref[3 + 3 * e + i]);
+        moved.triads[e] = coeffs(&(UnitQuaternion::from_scaled_axis(spin) * quat(&l.triads[e])));
+    }
+    moved
+}
+
+/// The directional derivative of a rigid linker's 12 end forces (pN, pN·µm) at end positions
+/// `x` and triads `r` along the reference variation `dref`, by central differences.
+fn reference_derivative(
+    section: &BeamSection,
+    l: &Linker,
+    x: &[Vector3<f64>; 2],
+    r: &[UnitQuaternion<f64>; 2],
+    dref: &[f64; 9],
+) -> Result<[f64; 12], ProblemError> {
+    let d = Vector3::from(l.reference);
+    let size = |k: usize| Vector3::new(dref[k], dref[k + 1], dref[k + 2]).norm();
+    let scale = (size(0) / d.norm()).max(size(3)).max(size(6));
+    let mut out = [0.0; 12];
+    if !(scale > 0.0) {
+        return Ok(out);
+    }
+    let h = REFERENCE_STEP / scale;
+    let mut eo = ElementOutput::new(12);
+    for sign in [1.0, -1.0] {
+        let beam = LinkerElement::beam(&moved_reference(l, sign * h, dref))?;
+        beam.evaluate(section, x, r, &mut eo, false);
+        for (o, v) in out.iter_mut().zip(eo.residual.iter()) {
+            *o += sign * v / (2.0 * h);
+        }
+    }
+    Ok(out)
+}
+
+/// The key of a linker's reference component `c` among the chain variables: its end a's spot
+/// (a spot holds at most one linker) times 16 (more than the components) plus the component.
+pub fn reference_key(l: &Linker, c: usize) -> u64 {
+    l.spots[0].wrapping_mul(16).wrapping_add(c as u64)
 }
 
 fn quat(q: &[f64; 4]) -> UnitQuaternion<f64> {
@@ -144,7 +257,7 @@ impl LinkerElement<'_> {
     }
 
     /// The linker's own beam element (reference: its configuration at formation).
-    fn beam(&self, l: &Linker) -> Result<BeamElement, ProblemError> {
+    fn beam(l: &Linker) -> Result<BeamElement, ProblemError> {
         BeamElement::new(
             Interpolation::Linear,
             &[Vector3::zeros(), Vector3::from(l.reference)],
@@ -191,7 +304,7 @@ impl LinkerElement<'_> {
                 Ok(self.section.ea * (self.length(state, l) - l0) / l0)
             }
             Joint::Rigid => {
-                let beam = self.beam(l)?;
+                let beam = Self::beam(l)?;
                 let (a, b) = self.hosts(state, l);
                 let x = [a.point.position, b.point.position];
                 let r = [a.point.triad, b.point.triad];
@@ -226,7 +339,7 @@ impl LinkerElement<'_> {
         l: &Linker,
         out: &mut Assembly,
     ) -> Result<f64, ProblemError> {
-        let beam = self.beam(l)?;
+        let beam = Self::beam(l)?;
         let (a, b) = self.hosts(state, l);
         let x = [a.point.position, b.point.position];
         let r = [a.point.triad, b.point.triad];
@@ -241,22 +354,7 @@ impl LinkerElement<'_> {
         }
         let hosts = [&a, &b];
         let nodes: Vec<(usize, [i32; 3])> = a.nodes.iter().chain(&b.nodes).copied().collect();
-        let m = 6 * nodes.len();
-        // J: the hosts' nodal variations → the linker's end variations (12 × m).
-        let mut jac = DMatrix::<f64>::zeros(12, m);
-        let mut col = 0;
-        for (e, h) in hosts.iter().enumerate() {
-            for k in 0..h.nodes.len() {
-                let t = h.point.spin_jacobian[k];
-                for i in 0..3 {
-                    jac[(6 * e + i, col + i)] = h.point.shape[k];
-                    for j in 0..3 {
-                        jac[(6 * e + 3 + i, col + 3 + j)] = t[(i, j)];
-                    }
-                }
-                col += 6;
-            }
-        }
+        let jac = jacobian(hosts);
         let rl = nalgebra::DVector::from_column_slice(&eo.residual.as_slice()[..12]);
         let residual = jac.transpose() * &rl;
         let tangent = if want {
@@ -324,6 +422,72 @@ impl LinkerElement<'_> {
         g
     }
 
+    /// How the reference of linker `l` depends on `state` (the state it forms in).
+    pub fn reference_map(&self, state: &RveState, l: &Linker) -> ReferenceMap {
+        let (a, b) = self.hosts(state, l);
+        let end = |h: &Host| {
+            h.nodes
+                .iter()
+                .enumerate()
+                .map(|(k, &(node, shift))| {
+                    (node, shift, h.point.shape[k], h.point.spin_jacobian[k])
+                })
+                .collect()
+        };
+        ReferenceMap {
+            ends: [end(&a), end(&b)],
+        }
+    }
+
+    /// Adds the change of linker `l`'s nodal forces at `state` (at fixed unknowns) for the
+    /// reference variation `dref` (see [`ReferenceMap::variation`]) to `out`, and its change of
+    /// Σ r ⊗ (L∘n) over the image nodes to `stress` (pN·µm).
+    pub fn add_reference_change(
+        &self,
+        state: &RveState,
+        l: &Linker,
+        dref: &[f64; 9],
+        out: &mut [f64],
+        stress: &mut Matrix3<f64>,
+    ) -> Result<(), ProblemError> {
+        match self.joint {
+            Joint::Pin => {
+                // W′ = EA(ℓ − L₀)/L₀: ∂W′/∂L₀ = −EAℓ/L₀², δL₀ = d·δd/L₀.
+                let (a, b) = self.ends(state, l);
+                let d = Vector3::from(l.reference);
+                let l0 = d.norm();
+                let dl0 = d.dot(&Vector3::new(dref[0], dref[1], dref[2])) / l0;
+                let len = spring::length(&a, &b);
+                if !(len > 0.0) {
+                    return Err(ProblemError(format!(
+                        "crosslinker {:?}: length {len} µm",
+                        l.spots
+                    )));
+                }
+                let t = (b.position - a.position) / len;
+                let g = t * (-self.section.ea * len / (l0 * l0) * dl0);
+                spring::add_force_change(self.model, &a, &b, &g, out, stress);
+            }
+            Joint::Rigid => {
+                let (a, b) = self.hosts(state, l);
+                let x = [a.point.position, b.point.position];
+                let r = [a.point.triad, b.point.triad];
+                let de = reference_derivative(self.section, l, &x, &r, dref)?;
+                let nodal = jacobian([&a, &b]).transpose() * nalgebra::DVector::from_row_slice(&de);
+                for (k, (node, shift)) in a.nodes.iter().chain(&b.nodes).enumerate() {
+                    for c in 0..6 {
+                        out[6 * node + c] += nodal[6 * k + c];
+                    }
+                    if *shift != [0, 0, 0] {
+                        let f = Vector3::new(nodal[6 * k], nodal[6 * k + 1], nodal[6 * k + 2]);
+                        *stress += f * self.model.lattice(shift).transpose();
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Checks a decoded linker against the model (a message naming what is wrong).
     pub fn check(&self, l: &Linker) -> Result<(), String> {
         let ne = self.model.elements.len();
@@ -347,5 +511,74 @@ impl LinkerElement<'_> {
             return Err(format!("spots {:?} not in increasing order", l.spots));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The central differences over a rigid linker's reference against its exact directional
+    /// derivative, from three identities of the element: a spin δφ of a reference triad Λ₀ᵢ acts
+    /// as the current spin −RᵢΛ₀ᵢᵀδφ of that end (its element triad is Rᵢ Λ₀ᵢᵀ Oᵢ); turning d
+    /// turns the element's reference frame by ω = e₁ × δd/L, which acts as the spins RᵢΛ₀ᵢᵀω of
+    /// both ends (the spin about e₁ changes nothing for a circular section); and the end forces
+    /// are affine in 1/L (one Gauss point, W = L·w(a/L − Γ₀, k/L)), so ∂r/∂L = −2(r(L) − r(2L))/L.
+    #[test]
+    fn reference_differences_match_the_exact_derivative_of_the_end_forces() {
+        let section = BeamSection::collagen();
+        let rot = |v: [f64; 3]| UnitQuaternion::from_scaled_axis(Vector3::from(v));
+        let (qa, qb) = (rot([0.3, -0.5, 0.2]), rot([-0.1, 0.4, 0.7]));
+        let d = Vector3::new(0.42, 0.17, -0.21);
+        let l = Linker {
+            spots: [1, 2],
+            elements: [0, 1],
+            xi: [0.0, 0.0],
+            shift: [0, 0, 0],
+            reference: [d.x, d.y, d.z],
+            triads: [coeffs(&qa), coeffs(&qb)],
+        };
+        // A strained current configuration: stretched, sheared, both ends turned.
+        let x = [
+            Vector3::new(0.1, -0.2, 0.05),
+            Vector3::new(0.55, 0.0, -0.12),
+        ];
+        let r = [rot([0.05, 0.02, -0.04]) * qa, rot([-0.03, 0.06, 0.01]) * qb];
+        let beam = LinkerElement::beam(&l).unwrap();
+        let mut eo = ElementOutput::new(12);
+        beam.evaluate(&section, &x, &r, &mut eo, true);
+        let k = eo.tangent.clone();
+        let residual = |reference: Vector3<f64>| {
+            let mut m = l.clone();
+            m.reference = [reference.x, reference.y, reference.z];
+            let mut o = ElementOutput::new(12);
+            LinkerElement::beam(&m)
+                .unwrap()
+                .evaluate(&section, &x, &r, &mut o, false);
+            o.residual
+        };
+        let dref = [0.03, -0.05, 0.02, 0.4, -0.3, 0.2, -0.1, 0.5, 0.3];
+        let (dd, dphi) = (
+            Vector3::new(dref[0], dref[1], dref[2]),
+            [
+                Vector3::new(dref[3], dref[4], dref[5]),
+                Vector3::new(dref[6], dref[7], dref[8]),
+            ],
+        );
+        let len = d.norm();
+        let e1 = d / len;
+        let omega = e1.cross(&dd) / len;
+        let mut spins = nalgebra::DVector::<f64>::zeros(12);
+        for (i, q0) in [qa, qb].iter().enumerate() {
+            let turn = (r[i] * q0.inverse()).to_rotation_matrix();
+            let s = turn * (omega - dphi[i]);
+            for c in 0..3 {
+                spins[6 * i + 3 + c] = s[c];
+            }
+        }
+        let exact = &k * spins - (residual(d) - residual(2.0 * d)) * (2.0 / len * e1.dot(&dd));
+        let fd = reference_derivative(&section, &l, &x, &r, &dref).unwrap();
+        let err = (nalgebra::DVector::from_row_slice(&fd) - &exact).amax() / exact.amax();
+        assert!(exact.amax() > 0.0 && err < 1e-7, "relative error {err:.3e}");
     }
 }

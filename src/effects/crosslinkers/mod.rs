@@ -12,6 +12,11 @@
 //! decided at the start of each solver step for the interval since the last one, from the
 //! converged state, in the cells' order: bind, then unbind (a linker is not tried in the step it
 //! formed in), with keyed random streams (pair of spot keys, step).
+//!
+//! A linker formed at the start of a step takes its reference from the converged state the step
+//! began from. Over an FMU interval of several steps that state depends on the interval's F, so
+//! the chained tangent carries the reference's sensitivity from the step that formed the linker
+//! to the interval's end ([`Effect::add_start_coupling`], keyed by [`linker::reference_key`]).
 
 pub mod bell;
 pub mod binding_spots;
@@ -20,16 +25,20 @@ pub mod linker;
 use std::collections::HashSet;
 
 use self::bell::Bell;
-use self::linker::{Joint, Linker, LinkerElement};
+use self::linker::{
+    reference_key, Joint, Linker, LinkerElement, ReferenceMap, REFERENCE_COMPONENTS,
+};
 use super::cells::spots::{self, ElementSpan};
 use super::{
-    decode_effect_state, Assembly, Ctx, Effect, EffectGeometry, EffectInit, EffectSpec,
-    EffectState, InitCtx, OutputSpec, ParamError, ParameterSpec, ValueKind,
+    decode_effect_state, Assembly, ChainVariables, Ctx, Effect, EffectGeometry, EffectInit,
+    EffectSpec, EffectState, InitCtx, OutputSpec, ParamError, ParameterSpec, StartSensitivity,
+    ValueKind,
 };
 use crate::beam::BeamSection;
 use crate::newton::ProblemError;
 use crate::random;
 use crate::state::RveState;
+use nalgebra::Matrix3;
 
 /// Registry entry: `[effects.crosslinkers]`.
 pub const SPEC: EffectSpec = EffectSpec {
@@ -249,12 +258,16 @@ pub struct CrosslinkersState {
     pub counters: CrosslinkerCounters,
 }
 
-/// The crosslinkers effect: parameters, the linkers' section and the elements' spans.
+/// The crosslinkers effect: parameters, the linkers' section, the elements' spans and the step's
+/// workspace.
 #[derive(Clone, Debug)]
 pub struct Crosslinkers {
     params: CrosslinkersParams,
     section: BeamSection,
     spans: Vec<ElementSpan>,
+    /// The linkers this step's kinetics formed from the start state (index in the state, and how
+    /// their reference depends on that state): they make the step depend on where it started.
+    formed: Vec<(usize, ReferenceMap)>,
 }
 
 /// Sub-stream of the formation draws of a pair.
@@ -274,6 +287,7 @@ impl Crosslinkers {
             params,
             section: BeamSection::collagen(),
             spans: Vec::new(),
+            formed: Vec::new(),
         }
     }
 
@@ -303,13 +317,15 @@ impl Crosslinkers {
     }
 
     /// The events of the interval (t₀, t₁] at the converged `state` (its time is t₁): formation
-    /// at free eligible pairs, then unbinding of the linkers that existed before.
-    fn kinetics(&self, ctx: &Ctx, state: &mut RveState, dt: f64) -> Result<(), ProblemError> {
+    /// at free eligible pairs, then unbinding of the linkers that existed before. Returns the
+    /// number formed: they are the last of the state's linkers.
+    fn kinetics(&self, ctx: &Ctx, state: &mut RveState, dt: f64) -> Result<usize, ProblemError> {
         let mut own = ctx.own::<CrosslinkersState>(state)?.clone();
         let element = self.element(ctx);
         let p = &self.params;
         let existing = own.linkers.len();
         let mut changed = false;
+        let mut formed = 0;
         // 1. Formation.
         let p_on = -(-p.binding_rate * dt).exp_m1();
         if p_on > 0.0 {
@@ -357,6 +373,7 @@ impl Crosslinkers {
                     pair.shift,
                 ));
                 own.counters.formed += 1;
+                formed += 1;
                 changed = true;
             }
         }
@@ -384,7 +401,7 @@ impl Crosslinkers {
         }
         own.clock = state.time;
         *ctx.own_mut::<CrosslinkersState>(state)? = own;
-        Ok(())
+        Ok(formed)
     }
 }
 
@@ -428,8 +445,16 @@ impl Effect for Crosslinkers {
     fn begin_step(&mut self, ctx: &Ctx, state: &mut RveState) -> Result<(), ProblemError> {
         count();
         let clock = ctx.own::<CrosslinkersState>(state)?.clock;
+        self.formed.clear();
         if state.time > clock {
-            self.kinetics(ctx, state, state.time - clock)?;
+            let formed = self.kinetics(ctx, state, state.time - clock)?;
+            let s = ctx.own::<CrosslinkersState>(state)?;
+            let element = self.element(ctx);
+            let first = s.linkers.len() - formed;
+            let maps = (first..s.linkers.len())
+                .map(|i| (i, element.reference_map(state, &s.linkers[i])))
+                .collect();
+            self.formed = maps;
         }
         Ok(())
     }
@@ -448,6 +473,53 @@ impl Effect for Crosslinkers {
             energy += element.assemble(state, l, out)?;
         }
         out.add_energy(energy);
+        Ok(())
+    }
+
+    fn add_start_coupling(
+        &self,
+        ctx: &Ctx,
+        state: &RveState,
+        start: &StartSensitivity,
+        variables: &mut ChainVariables,
+        out: &mut [f64],
+        stress: &mut Matrix3<f64>,
+    ) -> Result<(), ProblemError> {
+        // The references this step took from its start state, δref = ∂ref/∂sₙ·δsₙ, recorded for
+        // the rest of the interval (a linker formed in its second step still holds that
+        // reference in its last); then every linker whose reference moved changes its forces,
+        // and across a periodic face P at fixed unknowns.
+        let s = ctx.own::<CrosslinkersState>(state)?;
+        let column = start.column;
+        for (index, map) in &self.formed {
+            let l = s.linkers.get(*index).ok_or_else(|| {
+                ProblemError(format!(
+                    "crosslinkers: linker {index} formed in the step is gone"
+                ))
+            })?;
+            let dref = map.variation(ctx.model, start.du, &start.df);
+            for (c, v) in dref.iter().enumerate() {
+                variables.entry(reference_key(l, c)).or_insert([0.0; 9])[column] = *v;
+            }
+        }
+        if variables.is_empty() {
+            return Ok(());
+        }
+        let element = self.element(ctx);
+        for l in &s.linkers {
+            let mut dref = [0.0; REFERENCE_COMPONENTS];
+            for (c, d) in dref.iter_mut().enumerate() {
+                if let Some(v) = variables.get(&reference_key(l, c)) {
+                    *d = v[column];
+                }
+            }
+            if dref.iter().all(|d| *d == 0.0) {
+                continue;
+            }
+            element
+                .add_reference_change(state, l, &dref, out, stress)
+                .map_err(|e| ProblemError(format!("crosslinkers: {}", e.0)))?;
+        }
         Ok(())
     }
 
