@@ -76,19 +76,7 @@ pub struct LoadReport {
 
 impl LoadReport {
     fn absorb(&mut self, r: &SolveReport) {
-        let n = &mut self.newton;
-        n.steps += r.steps;
-        n.step_cuts += r.step_cuts;
-        n.iterations += r.iterations;
-        n.line_search_evaluations += r.line_search_evaluations;
-        n.damped_iterations += r.damped_iterations;
-        n.final_residual_norm = r.final_residual_norm;
-        n.energy = r.energy;
-        n.assembly_seconds += r.assembly_seconds;
-        n.factor_seconds += r.factor_seconds;
-        n.solve_seconds += r.solve_seconds;
-        n.log.extend(r.log.iter().cloned());
-        n.cut_reasons.extend(r.cut_reasons.iter().cloned());
+        self.newton.absorb(r);
     }
 }
 

@@ -27,6 +27,7 @@
 //!
 //! Parallelism goes through faer's [`Par`]; see the tests for what holds across thread counts.
 
+mod condense;
 mod ordering;
 
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
@@ -103,6 +104,41 @@ pub struct LinearSolverConfig {
     /// With LLᵀ/LDLᵀ: solve the true system K·x = b by GMRES preconditioned with the
     /// factorisation of ½(K+Kᵀ), instead of solving ½(K+Kᵀ)·x = b. Ignored by LU.
     pub krylov: Option<KrylovConfig>,
+    /// Keep a factorisation across matrix updates ([`LinearSolver::update`]) as the
+    /// preconditioner of GMRES on the new matrix, and refactorise by this rule; `None`:
+    /// `update` always refactorises.
+    pub reuse: Option<ReuseConfig>,
+    /// Condense the weakly connected nodes (fiber-interior nodes: node-graph degree ≤ 2 after
+    /// series reduction) out of the system before the factorisation, by dense LU of their
+    /// blocks, and factorise only the Schur complement on the remaining nodes (module
+    /// `condense`). Exact; ignored for the symmetric solves without Krylov.
+    pub condense: bool,
+}
+
+/// When a held factorisation is replaced (see [`LinearSolver::update`]): after each GMRES
+/// solve preconditioned by a factorisation of an older matrix, the iterations beyond those the
+/// first solve after that factorisation needed are charged at the (deterministic) operation
+/// count of an iteration; once the charge reaches `budget` times the operation count of a
+/// factorisation, the next update refactorises. This is the rent-or-buy ("ski rental") rule:
+/// the extra Krylov work never exceeds `budget` factorisations per factorisation saved. Costs
+/// are operation counts, not wall times, so that results do not depend on the machine's load
+/// or the thread count.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ReuseConfig {
+    /// Extra Krylov work allowed, in factorisations (dimensionless).
+    pub budget: f64,
+    /// GMRES iterations per right-hand side with a stale factorisation; a solve that needs more
+    /// refactorises and starts again.
+    pub max_stale_iterations: usize,
+}
+
+impl Default for ReuseConfig {
+    fn default() -> Self {
+        Self {
+            budget: 1.0,
+            max_stale_iterations: 100,
+        }
+    }
 }
 
 /// Right-preconditioned restarted GMRES(m) on K with the symmetric factorisation as
@@ -150,6 +186,8 @@ impl Default for LinearSolverConfig {
             pivot_tolerance: 1e-12,
             min_rcond: Some(1e-12),
             krylov: None,
+            reuse: None,
+            condense: false,
         }
     }
 }
@@ -245,6 +283,10 @@ pub enum LinearSolverError {
     /// A solve was requested without a successful factorisation of the current values.
     #[error("no valid factorisation: call factor() (successfully) before solving")]
     NotFactored,
+    /// A refactorisation or an iterative solve needs matrix values and none are held (the last
+    /// [`LinearSolver::set_matrix`] failed or was never called).
+    #[error("no matrix values held: call set_matrix(), update() or factor() first")]
+    NoMatrix,
     /// A NaN or infinity was found.
     #[error("non-finite value {value} in {location:?} at row {row}, column {col}")]
     NonFinite {
@@ -335,6 +377,23 @@ pub struct LinearSolverCounters {
     pub krylov_iterations: usize,
     /// GMRES iterations of the last right-hand side.
     pub last_krylov_iterations: usize,
+    /// Dimension of the system factorised: n, or that of the Schur complement with
+    /// [`LinearSolverConfig::condense`].
+    pub reduced_dimension: usize,
+    /// Nodes condensed out ([`LinearSolverConfig::condense`]).
+    pub condensed_nodes: usize,
+    /// Multiply–adds of one numeric factorisation (from the symbolic structure; for LU an
+    /// estimate, nnz(L+U)²/n).
+    pub factor_flops: usize,
+    /// Time in [`LinearSolver::set_matrix`] (checks, copies, condensation), s.
+    pub matrix_seconds: f64,
+    /// Matrix updates ([`LinearSolver::update`]) that kept the held factorisation.
+    pub reused_factorizations: usize,
+    /// Right-hand sides solved with a factorisation of an older matrix (by GMRES).
+    pub stale_solves: usize,
+    /// Refactorisations forced by a stale solve that did not converge within
+    /// [`ReuseConfig::max_stale_iterations`].
+    pub fallback_refactorizations: usize,
 }
 
 const NONE: usize = usize::MAX;
@@ -344,7 +403,7 @@ const NONE: usize = usize::MAX;
 const SOLVE_PAR: Par = Par::Seq;
 
 /// A compressed-column copy of the analysed pattern, to check that refilled matrices match.
-#[derive(Debug)]
+#[derive(Debug, Default)]
 struct Pattern {
     n: usize,
     col_ptr: Vec<usize>,
@@ -522,14 +581,38 @@ enum Kernel {
     },
 }
 
-struct Analysis {
+/// The system actually factorised: K itself, or its Schur complement on the nodes kept by the
+/// condensation ([`LinearSolverConfig::condense`]).
+struct Inner {
     pattern: Pattern,
     kernel: Kernel,
     factor_mem: MemBuffer,
     solve_mem: MemBuffer,
     solve_mem_cols: usize,
-    /// Values of K, kept for the GMRES matrix–vector products (empty without Krylov).
+    /// Values of the last [`LinearSolver::set_matrix`] in `pattern` (K, or its Schur
+    /// complement), for the GMRES products and for refactorisations.
     k_values: Vec<f64>,
+    /// The operator of the solves is ½(K+Kᵀ) (LLᵀ/LDLᵀ without Krylov), not K.
+    symmetric_operator: bool,
+}
+
+struct Analysis {
+    /// The analysed pattern of K.
+    pattern: Pattern,
+    /// Static condensation of the weakly connected nodes, if enabled and any were found.
+    reduction: Option<condense::Reduction>,
+    inner: Inner,
+}
+
+impl Analysis {
+    /// The pattern of K (the inner one without condensation).
+    fn full_pattern(&self) -> &Pattern {
+        if self.reduction.is_some() {
+            &self.pattern
+        } else {
+            &self.inner.pattern
+        }
+    }
 }
 
 /// Sparse direct solver with a kept symbolic analysis, factor storage and scratch memory.
@@ -550,10 +633,51 @@ struct Analysis {
 pub struct LinearSolver {
     config: LinearSolverConfig,
     analysis: Option<Analysis>,
+    /// A factorisation is held (of the analysed pattern, usable as a preconditioner).
     factored: bool,
+    /// Matrix values are held (the last `set_matrix` succeeded).
+    has_matrix: bool,
+    /// The held factorisation is that of the held values.
+    current: bool,
     inertia: Option<(usize, usize, usize)>,
+    reuse: ReuseTracker,
     counters: LinearSolverCounters,
 }
+
+/// The bookkeeping of [`ReuseConfig`].
+#[derive(Debug, Clone, Default)]
+struct ReuseTracker {
+    /// GMRES iterations of the first solve after the last factorisation…
+    fresh_iterations: Option<usize>,
+    /// …and the decades of residual reduction it reached.
+    fresh_decades: f64,
+    /// Extra Krylov work charged since the last factorisation (multiply–adds).
+    excess: f64,
+}
+
+impl ReuseTracker {
+    /// GMRES iterations per decade of residual reduction with a fresh factorisation.
+    fn fresh_iterations_per_decade(&self) -> Option<f64> {
+        self.fresh_iterations
+            .map(|i| i as f64 / self.fresh_decades.max(1e-3))
+    }
+}
+
+/// How a solve treats GMRES's stopping criterion.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum SolveMode {
+    /// [`KrylovConfig`] as configured.
+    Default,
+    /// No inexact iterate accepted.
+    Exact,
+    /// A looser relative tolerance (inexact Newton).
+    Tolerance(f64),
+}
+
+/// Time of a multiply–add in the (sequential, memory-bound) sparse triangular solves relative
+/// to one in the (dense-kernel) numeric factorisation, measured on the project's machine: see
+/// `docs/BENCHMARKS.md`, "Reusing factorisations".
+const SOLVE_FLOP_WEIGHT: f64 = 4.0;
 
 impl std::fmt::Debug for LinearSolver {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -561,6 +685,7 @@ impl std::fmt::Debug for LinearSolver {
             .field("config", &self.config)
             .field("analysed", &self.analysis.is_some())
             .field("factored", &self.factored)
+            .field("current", &self.current)
             .field("inertia", &self.inertia)
             .field("counters", &self.counters)
             .finish()
@@ -584,9 +709,20 @@ impl LinearSolver {
             config,
             analysis: None,
             factored: false,
+            has_matrix: false,
+            current: false,
             inertia: None,
+            reuse: ReuseTracker::default(),
             counters: LinearSolverCounters::default(),
         }
+    }
+
+    /// Whether solves are with ½(K+Kᵀ) (LLᵀ/LDLᵀ without Krylov) rather than with K.
+    fn solves_symmetric_part(&self) -> bool {
+        matches!(
+            self.config.factorization,
+            Factorization::Cholesky | Factorization::Ldlt
+        ) && self.config.krylov.is_none()
     }
 
     /// The configuration.
@@ -599,7 +735,7 @@ impl LinearSolver {
     pub fn set_par(&mut self, par: Par) -> Result<(), LinearSolverError> {
         self.config.par = par;
         if let Some(an) = self.analysis.as_mut() {
-            an.factor_mem = alloc(factor_scratch(&an.kernel, par))?;
+            an.inner.factor_mem = alloc(factor_scratch(&an.inner.kernel, par))?;
         }
         Ok(())
     }
@@ -613,7 +749,10 @@ impl LinearSolver {
         let t0 = Instant::now();
         self.analysis = None;
         self.factored = false;
+        self.has_matrix = false;
+        self.current = false;
         self.inertia = None;
+        self.reuse = ReuseTracker::default();
         let cfg = self.config;
         let n = pattern.nrows();
         if pattern.ncols() != n {
@@ -661,6 +800,18 @@ impl LinearSolver {
             col_ptr,
             row_idx,
         };
+        // With condensation the kernel is built for the Schur complement's pattern.
+        let mut reduction = if cfg.condense && !self.solves_symmetric_part() {
+            condense::Reduction::new(&pat, cfg.block_size)?
+        } else {
+            None
+        };
+        let (full, pat) = match reduction.as_mut() {
+            Some(r) => (Some(pat), std::mem::take(&mut r.pattern)),
+            None => (None, pat),
+        };
+        let n_full = n;
+        let n = pat.n;
         let pat_ref = SymbolicSparseColMatRef::new_checked(n, n, &pat.col_ptr, None, &pat.row_idx);
 
         let dof_perm = || -> Result<(Vec<usize>, Vec<usize>), LinearSolverError> {
@@ -756,16 +907,31 @@ impl LinearSolver {
         };
         let factor_mem = alloc(factor_scratch(&kernel, cfg.par))?;
         let solve_mem = alloc(solve_scratch(&kernel, n, 1, SOLVE_PAR))?;
-        self.counters.dimension = n;
-        self.counters.nnz_matrix = pat.row_idx.len();
+        let full_pattern = full.as_ref().unwrap_or(&pat);
+        self.counters.dimension = n_full;
+        self.counters.nnz_matrix = full_pattern.row_idx.len();
         self.counters.nnz_factor = nnz_factor;
+        self.counters.reduced_dimension = n;
+        self.counters.condensed_nodes = reduction.as_ref().map_or(0, |r| r.eliminated_nodes());
+        self.counters.factor_flops = factor_flops(&kernel, nnz_factor, n);
+        let mut k_values = Vec::new();
+        k_values
+            .try_reserve_exact(pat.row_idx.len())
+            .map_err(|_| LinearSolverError::OutOfMemory)?;
+        k_values.resize(pat.row_idx.len(), 0.0);
+        let symmetric_operator = self.solves_symmetric_part();
         self.analysis = Some(Analysis {
-            pattern: pat,
-            kernel,
-            factor_mem,
-            solve_mem,
-            solve_mem_cols: 1,
-            k_values: Vec::new(),
+            pattern: full.unwrap_or_default(),
+            reduction,
+            inner: Inner {
+                pattern: pat,
+                kernel,
+                factor_mem,
+                solve_mem,
+                solve_mem_cols: 1,
+                k_values,
+                symmetric_operator,
+            },
         });
         self.counters.analyze_count += 1;
         self.counters.analyze_seconds += t0.elapsed().as_secs_f64();
@@ -773,19 +939,93 @@ impl LinearSolver {
     }
 
     /// Numeric factorisation of values in the analysed pattern, reusing the symbolic analysis,
-    /// the factor storage and the scratch memory. On error the previous factorisation is gone
-    /// (solves return [`LinearSolverError::NotFactored`]); LDLᵀ inertia stays available when the
-    /// elimination itself completed.
+    /// the factor storage and the scratch memory: [`Self::set_matrix`] then [`Self::refactor`].
+    /// On error the previous factorisation is gone (solves return
+    /// [`LinearSolverError::NotFactored`]); LDLᵀ inertia stays available when the elimination
+    /// itself completed.
     pub fn factor(&mut self, a: SparseColMatRef<'_, usize, f64>) -> Result<(), LinearSolverError> {
+        self.factored = false;
+        self.current = false;
+        self.inertia = None;
+        if let Err(e) = self.set_matrix(a) {
+            self.counters.factor_failures += 1;
+            return Err(e);
+        }
+        self.refactor()
+    }
+
+    /// Takes new matrix values (the analysed pattern) without factorising them: solves then
+    /// run GMRES on this matrix preconditioned by the held factorisation of an older one (see
+    /// [`Self::factorization_is_current`]). With [`LinearSolverConfig::condense`] this
+    /// condenses the matrix (dense LU of the eliminated blocks), so a singular eliminated block
+    /// is reported here. On error no matrix is held, the held factorisation stays.
+    pub fn set_matrix(
+        &mut self,
+        a: SparseColMatRef<'_, usize, f64>,
+    ) -> Result<(), LinearSolverError> {
+        let t0 = Instant::now();
+        self.has_matrix = false;
+        self.current = false;
+        let result = self.set_matrix_impl(a);
+        self.counters.matrix_seconds += t0.elapsed().as_secs_f64();
+        self.has_matrix = result.is_ok();
+        result
+    }
+
+    fn set_matrix_impl(
+        &mut self,
+        a: SparseColMatRef<'_, usize, f64>,
+    ) -> Result<(), LinearSolverError> {
+        let cfg = self.config;
+        let an = self
+            .analysis
+            .as_mut()
+            .ok_or(LinearSolverError::NotAnalyzed)?;
+        let full = an.full_pattern();
+        check_same_pattern(full, a)?;
+        let a_val = a.val();
+        if let Some(p) = a_val.iter().position(|v| !v.is_finite()) {
+            let col = full.col_ptr.partition_point(|&c| c <= p) - 1;
+            return Err(LinearSolverError::NonFinite {
+                location: NonFiniteLocation::Matrix,
+                row: full.row_idx[p],
+                col,
+                value: a_val[p],
+            });
+        }
+        match an.reduction.as_mut() {
+            None => an.inner.k_values.copy_from_slice(a_val),
+            Some(r) => r.condense(
+                a_val,
+                &mut an.inner.k_values,
+                matches!(
+                    cfg.factorization,
+                    Factorization::Ldlt | Factorization::Cholesky
+                ),
+                cfg.pivot_tolerance,
+            )?,
+        }
+        Ok(())
+    }
+
+    /// Factorises the held matrix values (those of the last [`Self::set_matrix`]).
+    pub fn refactor(&mut self) -> Result<(), LinearSolverError> {
         let t0 = Instant::now();
         self.factored = false;
+        self.current = false;
         self.inertia = None;
-        let result = self.factor_impl(a);
+        let result = if self.has_matrix {
+            self.factor_impl()
+        } else {
+            Err(LinearSolverError::NoMatrix)
+        };
         self.counters.factor_seconds += t0.elapsed().as_secs_f64();
         match result {
             Ok(()) => {
                 self.factored = true;
+                self.current = true;
                 self.counters.factor_count += 1;
+                self.reuse = ReuseTracker::default();
                 Ok(())
             }
             Err(e) => {
@@ -795,24 +1035,70 @@ impl LinearSolver {
         }
     }
 
-    fn factor_impl(&mut self, a: SparseColMatRef<'_, usize, f64>) -> Result<(), LinearSolverError> {
+    /// New matrix values, factorised only when the held factorisation no longer pays as a
+    /// preconditioner ([`LinearSolverConfig::reuse`]; without it, always). Returns whether
+    /// it factorised. On error no factorisation is held.
+    pub fn update(
+        &mut self,
+        a: SparseColMatRef<'_, usize, f64>,
+    ) -> Result<bool, LinearSolverError> {
+        if let Err(e) = self.set_matrix(a) {
+            self.factored = false;
+            return Err(e);
+        }
+        if self.refactor_pays() {
+            self.refactor()?;
+            Ok(true)
+        } else {
+            self.counters.reused_factorizations += 1;
+            Ok(false)
+        }
+    }
+
+    /// Drops the held factorisation (keeping the analysis, the storage and the matrix values):
+    /// the next [`Self::update`] factorises.
+    pub fn discard_factorization(&mut self) {
+        self.factored = false;
+        self.current = false;
+        self.inertia = None;
+        self.reuse = ReuseTracker::default();
+    }
+
+    /// Whether [`Self::update`] would refactorise now.
+    pub fn refactor_pays(&self) -> bool {
+        match self.config.reuse {
+            Some(rc) if self.factored => {
+                self.reuse.excess >= rc.budget * self.counters.factor_flops as f64
+            }
+            _ => true,
+        }
+    }
+
+    /// Whether a factorisation is held: solves are possible (by GMRES with the held matrix
+    /// values when it is not [current](Self::factorization_is_current)).
+    pub fn is_factored(&self) -> bool {
+        self.factored
+    }
+
+    /// Whether the held factorisation is that of the held matrix values (solves are then
+    /// direct, or GMRES with the exact symmetric-part preconditioner).
+    pub fn factorization_is_current(&self) -> bool {
+        self.factored && self.current
+    }
+
+    fn factor_impl(&mut self) -> Result<(), LinearSolverError> {
         let cfg = self.config;
         let an = self
             .analysis
             .as_mut()
             .ok_or(LinearSolverError::NotAnalyzed)?;
+        let Analysis {
+            reduction, inner, ..
+        } = an;
+        let reduction = &*reduction;
+        let an = inner;
         let n = an.pattern.n;
-        check_same_pattern(&an.pattern, a)?;
-        let a_val = a.val();
-        if let Some(p) = a_val.iter().position(|v| !v.is_finite()) {
-            let col = an.pattern.col_ptr.partition_point(|&c| c <= p) - 1;
-            return Err(LinearSolverError::NonFinite {
-                location: NonFiniteLocation::Matrix,
-                row: an.pattern.row_idx[p],
-                col,
-                value: a_val[p],
-            });
-        }
+        let a_val = &an.k_values[..];
         let a_ref = SparseColMatRef::new(
             SymbolicSparseColMatRef::new_checked(
                 n,
@@ -824,11 +1110,15 @@ impl LinearSolver {
             a_val,
         );
         let bs = cfg.block_size;
-        let singular = |dof: usize, reason| LinearSolverError::Singular {
-            dof,
-            node: dof / bs,
-            local: dof % bs,
-            reason,
+        let full_dof = |dof: usize| reduction.as_ref().map_or(dof, |r| r.full_dof(dof));
+        let singular = |dof: usize, reason| {
+            let dof = full_dof(dof);
+            LinearSolverError::Singular {
+                dof,
+                node: dof / bs,
+                local: dof % bs,
+                reason,
+            }
         };
         let stack = MemStack::new(&mut an.factor_mem);
         let norm1;
@@ -998,7 +1288,9 @@ impl LinearSolver {
                                     faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => index,
                                 };
                                 // faer may report the pivot one past the end; never index out of bounds.
-                                let dof = perm_fwd.get(k).or(perm_fwd.last()).copied().unwrap_or(0);
+                                let dof = full_dof(
+                                    perm_fwd.get(k).or(perm_fwd.last()).copied().unwrap_or(0),
+                                );
                                 // Tell an indefinite matrix from a singular one, and count the
                                 // negative eigenvalues, with an LDLᵀ into the same storage.
                                 let stack = MemStack::new(&mut an.factor_mem);
@@ -1026,7 +1318,7 @@ impl LinearSolver {
                                                 dof,
                                                 node: dof / bs,
                                                 local: dof % bs,
-                                                negative_pivots: neg,
+                                                negative_pivots: neg + reduction.as_ref().map_or(0, |r| r.inertia.1),
                                             },
                                         }
                                     }
@@ -1048,7 +1340,11 @@ impl LinearSolver {
                             Ok(_) => {
                                 let pivots = diagonal_of_factor(symbolic, l_values, true);
                                 let (inertia, first_zero) = classify(&pivots);
-                                self.inertia = Some(inertia);
+                                // Sylvester and Haynsworth: the condensed blocks' inertia adds to the Schur
+                                // complement's (exact when K is symmetric).
+                                let c = reduction.as_ref().map_or((0, 0, 0), |r| r.inertia);
+                                self.inertia =
+                                    Some((inertia.0 + c.0, inertia.1 + c.1, inertia.2 + c.2));
                                 if let Some((dof, rel)) = first_zero {
                                     return Err(singular(
                                         dof,
@@ -1076,10 +1372,6 @@ impl LinearSolver {
                 }
             }
         }
-        if cfg.krylov.is_some() && matches!(an.kernel, Kernel::Symmetric { .. }) {
-            an.k_values.clear();
-            an.k_values.extend_from_slice(a_val);
-        }
         // Numerical singularity test by the 1-norm condition estimate (the only one for LU).
         if let Some(min_rcond) = cfg.min_rcond {
             let tc = Instant::now();
@@ -1098,23 +1390,92 @@ impl LinearSolver {
         Ok(())
     }
 
-    /// Solves A·x = b in place (b on entry, x on exit) with the current factorisation; for
-    /// LLᵀ/LDLᵀ, A is the symmetric part ½(K+Kᵀ).
+    /// Solves A·x = b in place (b on entry, x on exit) with the held factorisation; for
+    /// LLᵀ/LDLᵀ without Krylov, A is the symmetric part ½(K+Kᵀ). With a factorisation of an
+    /// older matrix (after [`Self::set_matrix`] or [`Self::update`]), A is the held matrix and
+    /// the solve is GMRES preconditioned by that factorisation, refactorising once if it does
+    /// not converge within [`ReuseConfig::max_stale_iterations`].
     pub fn solve_in_place(&mut self, rhs: &mut [f64]) -> Result<(), LinearSolverError> {
         let n = rhs.len();
-        self.solve_many(MatMut::from_column_major_slice_mut(rhs, n, 1))
+        self.solve_impl(
+            MatMut::from_column_major_slice_mut(rhs, n, 1),
+            SolveMode::Default,
+        )
+    }
+
+    /// [`Self::solve_in_place`] to the full Krylov tolerance: an iterate GMRES stops at short of
+    /// it is never accepted ([`KrylovConfig::accept_relative_residual`] is ignored), e.g. for
+    /// the macroscopic tangent, which needs exact solves.
+    pub fn solve_in_place_exact(&mut self, rhs: &mut [f64]) -> Result<(), LinearSolverError> {
+        let n = rhs.len();
+        self.solve_impl(
+            MatMut::from_column_major_slice_mut(rhs, n, 1),
+            SolveMode::Exact,
+        )
+    }
+
+    /// [`Self::solve_in_place`] with a looser GMRES target ‖A·x − b‖/‖b‖ ≤ `tolerance`
+    /// (dimensionless; never tighter than [`KrylovConfig::tolerance`]): the forcing term of an
+    /// inexact Newton step. Direct solves ignore it.
+    pub fn solve_in_place_with_tolerance(
+        &mut self,
+        rhs: &mut [f64],
+        tolerance: f64,
+    ) -> Result<(), LinearSolverError> {
+        let n = rhs.len();
+        self.solve_impl(
+            MatMut::from_column_major_slice_mut(rhs, n, 1),
+            SolveMode::Tolerance(tolerance),
+        )
     }
 
     /// Solves A·X = B in place for several right-hand sides (the columns of `rhs`), e.g. for
-    /// static condensation; for LLᵀ/LDLᵀ, A is the symmetric part ½(K+Kᵀ).
+    /// static condensation; A as for [`Self::solve_in_place`].
     ///
     /// The triangular solves run sequentially whatever [`LinearSolverConfig::par`] says: faer's
     /// parallel sparse triangular solves change the last bits of the solution with the thread
     /// count, while its numeric factorisations do not (tested), and the solves are a small
     /// part of the cost.
-    pub fn solve_many(&mut self, mut rhs: MatMut<'_, f64>) -> Result<(), LinearSolverError> {
+    pub fn solve_many(&mut self, rhs: MatMut<'_, f64>) -> Result<(), LinearSolverError> {
+        self.solve_impl(rhs, SolveMode::Default)
+    }
+
+    /// [`Self::solve_many`] to the full Krylov tolerance (see [`Self::solve_in_place_exact`]).
+    pub fn solve_many_exact(&mut self, rhs: MatMut<'_, f64>) -> Result<(), LinearSolverError> {
+        self.solve_impl(rhs, SolveMode::Exact)
+    }
+
+    fn solve_impl(
+        &mut self,
+        mut rhs: MatMut<'_, f64>,
+        mode: SolveMode,
+    ) -> Result<(), LinearSolverError> {
         let t0 = Instant::now();
+        let result = self.solve_columns(rhs.rb_mut(), mode);
+        self.counters.solve_count += rhs.ncols();
+        self.counters.solve_seconds += t0.elapsed().as_secs_f64();
+        result?;
+        check_finite(rhs.rb(), NonFiniteLocation::Solution)
+    }
+
+    /// Whether solves with the held factorisation need GMRES (a stale factorisation, or the
+    /// symmetric-part preconditioner of K).
+    fn iterative(&self) -> bool {
+        let krylov_kernel = self.config.krylov.is_some()
+            && matches!(
+                self.config.factorization,
+                Factorization::Cholesky | Factorization::Ldlt
+            );
+        !self.current || krylov_kernel
+    }
+
+    fn solve_columns(
+        &mut self,
+        mut rhs: MatMut<'_, f64>,
+        mode: SolveMode,
+    ) -> Result<(), LinearSolverError> {
         let par = SOLVE_PAR;
+        let iterative = self.iterative();
         let an = self
             .analysis
             .as_mut()
@@ -1122,7 +1483,7 @@ impl LinearSolver {
         if !self.factored {
             return Err(LinearSolverError::NotFactored);
         }
-        let n = an.pattern.n;
+        let n = an.full_pattern().n;
         if rhs.nrows() != n {
             return Err(LinearSolverError::DimensionMismatch {
                 expected: n,
@@ -1131,47 +1492,153 @@ impl LinearSolver {
         }
         let k = rhs.ncols();
         check_finite(rhs.rb(), NonFiniteLocation::RightHandSide)?;
-        if k > an.solve_mem_cols {
-            an.solve_mem = alloc(solve_scratch(&an.kernel, n, k, par))?;
-            an.solve_mem_cols = k;
+        if iterative && !self.has_matrix {
+            return Err(LinearSolverError::NoMatrix);
         }
-        let krylov = match (&an.kernel, self.config.krylov) {
-            (Kernel::Symmetric { .. }, Some(kc)) => Some(kc),
-            _ => None,
+        if !iterative && an.reduction.is_none() {
+            let inner = &mut an.inner;
+            if k > inner.solve_mem_cols {
+                inner.solve_mem = alloc(solve_scratch(&inner.kernel, n, k, par))?;
+                inner.solve_mem_cols = k;
+            }
+            solve_raw(inner, rhs, par, false);
+            return Ok(());
+        }
+        let mut col = vec![0.0; n];
+        for j in 0..k {
+            for (i, v) in col.iter_mut().enumerate() {
+                *v = rhs[(i, j)];
+            }
+            self.solve_column(&mut col, mode)?;
+            for (i, v) in col.iter().enumerate() {
+                rhs[(i, j)] = *v;
+            }
+        }
+        Ok(())
+    }
+
+    /// One right-hand side of the full system, through the condensation if any.
+    fn solve_column(&mut self, x: &mut [f64], mode: SolveMode) -> Result<(), LinearSolverError> {
+        let an = self
+            .analysis
+            .as_mut()
+            .ok_or(LinearSolverError::NotAnalyzed)?;
+        let mut b = match an.reduction.as_ref() {
+            None => x.to_vec(),
+            Some(r) => {
+                let mut bk = vec![0.0; an.inner.pattern.n];
+                r.reduce_rhs(x, &mut bk);
+                bk
+            }
         };
-        let result = match krylov {
-            None => {
-                solve_raw(an, rhs.rb_mut(), par, false);
+        self.solve_reduced(&mut b, mode)?;
+        let an = self
+            .analysis
+            .as_mut()
+            .ok_or(LinearSolverError::NotAnalyzed)?;
+        match an.reduction.as_ref() {
+            None => x.copy_from_slice(&b),
+            Some(r) => r.expand(&b, x),
+        }
+        Ok(())
+    }
+
+    /// Solves the factorised (inner) system for one right-hand side: directly, or by GMRES with
+    /// the held factorisation, refactorising once when a stale one does not converge in time.
+    fn solve_reduced(&mut self, b: &mut [f64], mode: SolveMode) -> Result<(), LinearSolverError> {
+        let iterative = self.iterative();
+        let stale = !self.current;
+        let an = self
+            .analysis
+            .as_mut()
+            .ok_or(LinearSolverError::NotAnalyzed)?;
+        let inner = &mut an.inner;
+        let n = inner.pattern.n;
+        if !iterative {
+            solve_raw(
+                inner,
+                MatMut::from_column_major_slice_mut(b, n, 1),
+                SOLVE_PAR,
+                false,
+            );
+            return Ok(());
+        }
+        let mut kc = self.config.krylov.unwrap_or_default();
+        if let SolveMode::Tolerance(t) = mode {
+            if t.is_finite() {
+                kc.tolerance = kc.tolerance.max(t);
+            }
+        }
+        if matches!(mode, SolveMode::Exact) || stale {
+            kc.accept_relative_residual = 0.0;
+        }
+        let stale_cap = self
+            .config
+            .reuse
+            .map_or(kc.max_iterations, |r| r.max_stale_iterations);
+        if stale {
+            kc.max_iterations = kc.max_iterations.min(stale_cap);
+        }
+        let original = if stale { b.to_vec() } else { Vec::new() };
+        let result = gmres(inner, b, kc);
+        let (iters, reached) = match &result {
+            Ok((i, r)) => (*i, *r),
+            Err(LinearSolverError::KrylovInexact {
+                iterations,
+                relative_residual,
+            }) => (*iterations, *relative_residual),
+            Err(LinearSolverError::KrylovNotConverged {
+                iterations,
+                relative_residual,
+            }) => (*iterations, *relative_residual),
+            Err(_) => (0, f64::NAN),
+        };
+        self.counters.krylov_iterations += iters;
+        self.counters.last_krylov_iterations = iters;
+        let decades = if reached > 0.0 && reached < 1.0 {
+            -reached.log10()
+        } else {
+            1.0
+        };
+        if stale {
+            self.counters.stale_solves += 1;
+            if matches!(result, Err(LinearSolverError::KrylovNotConverged { .. })) {
+                // The held factorisation no longer preconditions well: replace it, solve again.
+                self.refactor()?;
+                self.counters.fallback_refactorizations += 1;
+                b.copy_from_slice(&original);
+                return self.solve_reduced(b, mode);
+            }
+            if let Some(rate) = self.reuse.fresh_iterations_per_decade() {
+                let extra = (iters as f64 - rate * decades).max(0.0);
+                self.reuse.excess += extra * self.krylov_iteration_flops();
+            }
+        } else if self.reuse.fresh_iterations.is_none() && result.is_ok() {
+            self.reuse.fresh_iterations = Some(iters);
+            self.reuse.fresh_decades = decades;
+        }
+        match result {
+            Ok(_) => Ok(()),
+            Err(LinearSolverError::KrylovInexact { .. }) => {
+                self.counters.inexact_solves += 1;
                 Ok(())
             }
-            Some(kc) => (0..k).try_for_each(|j| {
-                let mut col: Vec<f64> = (0..n).map(|i| rhs[(i, j)]).collect();
-                let it = gmres(an, &mut col, kc);
-                let it = match it {
-                    Err(LinearSolverError::KrylovInexact { iterations, .. }) => {
-                        self.counters.inexact_solves += 1;
-                        Ok(iterations)
-                    }
-                    other => other,
-                };
-                let iters = match it {
-                    Ok(i) => i,
-                    Err(LinearSolverError::KrylovNotConverged { iterations, .. }) => iterations,
-                    Err(_) => 0,
-                };
-                self.counters.krylov_iterations += iters;
-                self.counters.last_krylov_iterations = iters;
-                it?;
-                for i in 0..n {
-                    rhs[(i, j)] = col[i];
-                }
-                Ok(())
-            }),
-        };
-        self.counters.solve_count += k;
-        self.counters.solve_seconds += t0.elapsed().as_secs_f64();
-        result?;
-        check_finite(rhs.rb(), NonFiniteLocation::Solution)
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Deterministic cost of one GMRES iteration in factorisation multiply–adds: the two
+    /// triangular solves (weighted by [`SOLVE_FLOP_WEIGHT`]), the product with A and the
+    /// orthogonalisation against half a restart cycle on average.
+    fn krylov_iteration_flops(&self) -> f64 {
+        let c = &self.counters;
+        let restart = self.config.krylov.unwrap_or_default().restart as f64;
+        let n = c.reduced_dimension as f64;
+        let nnz_a = self
+            .analysis
+            .as_ref()
+            .map_or(0, |a| a.inner.pattern.row_idx.len()) as f64;
+        SOLVE_FLOP_WEIGHT * (2.0 * c.nnz_factor as f64 + nnz_a) + n * restart
     }
 
     /// Inertia (positive, negative, zero pivots) of ½(K+Kᵀ) from the last LDLᵀ; by Sylvester's
@@ -1184,11 +1651,6 @@ impl LinearSolver {
     /// Cost counters (wall times, counts, factor size).
     pub fn counters(&self) -> &LinearSolverCounters {
         &self.counters
-    }
-
-    /// Whether a valid factorisation of the current values is held.
-    pub fn is_factored(&self) -> bool {
-        self.factored
     }
 }
 
@@ -1356,6 +1818,34 @@ fn cholesky_nnz(symbolic: &SymbolicCholesky<usize>) -> usize {
     }
 }
 
+/// Multiply–adds of one numeric factorisation: Σ_j c_j² over the column counts c_j of L for
+/// LLᵀ/LDLᵀ (supernode by supernode); for LU, whose fill depends on the pivots, the estimate
+/// nnz(L+U)²/n.
+fn factor_flops(kernel: &Kernel, nnz_factor: usize, n: usize) -> usize {
+    match kernel {
+        Kernel::Symmetric { symbolic, .. } => match symbolic.raw() {
+            SymbolicCholeskyRaw::Simplicial(s) => (0..n)
+                .map(|j| {
+                    let c = s.col_ptr()[j + 1] - s.col_ptr()[j];
+                    c * c
+                })
+                .sum(),
+            SymbolicCholeskyRaw::Supernodal(s) => {
+                let begin = s.supernode_begin();
+                let end = s.supernode_end();
+                (0..s.n_supernodes())
+                    .map(|k| {
+                        let w = end[k] - begin[k];
+                        let r = s.nnz_per_super()[k];
+                        (0..w).map(|c| (w - c + r) * (w - c + r)).sum::<usize>()
+                    })
+                    .sum()
+            }
+        },
+        _ => nnz_factor.saturating_mul(nnz_factor) / n.max(1),
+    }
+}
+
 /// Diagonal of the factor in elimination order: L_jj for LLᵀ, d_j for LDLᵀ.
 fn diagonal_of_factor(
     symbolic: &SymbolicCholesky<usize>,
@@ -1420,7 +1910,7 @@ fn solve_scratch(kernel: &Kernel, n: usize, k: usize, par: Par) -> StackReq {
 }
 
 /// Triangular solves with the held factorisation, no checks; `transpose` solves Aᵀx = b.
-fn solve_raw(an: &mut Analysis, rhs: MatMut<'_, f64>, par: Par, transpose: bool) {
+fn solve_raw(an: &mut Inner, rhs: MatMut<'_, f64>, par: Par, transpose: bool) {
     let stack = MemStack::new(&mut an.solve_mem);
     match &an.kernel {
         Kernel::LuColamd { symbolic, numeric } => {
@@ -1486,13 +1976,21 @@ fn solve_raw(an: &mut Analysis, rhs: MatMut<'_, f64>, par: Par, transpose: bool)
     }
 }
 
-/// y = K·x with the kept values of K.
-fn k_matvec(an: &Analysis, x: &[f64], y: &mut [f64]) {
+/// y = A·x with the held values: A = K, or ½(K+Kᵀ) for the symmetric solves.
+fn k_matvec(an: &Inner, x: &[f64], y: &mut [f64]) {
     y.iter_mut().for_each(|v| *v = 0.0);
     let p = &an.pattern;
     for (j, &xj) in x.iter().enumerate().take(p.n) {
         for k in p.col_ptr[j]..p.col_ptr[j + 1] {
             y[p.row_idx[k]] += an.k_values[k] * xj;
+        }
+    }
+    if an.symmetric_operator {
+        for j in 0..p.n {
+            let s: f64 = (p.col_ptr[j]..p.col_ptr[j + 1])
+                .map(|k| an.k_values[k] * x[p.row_idx[k]])
+                .sum();
+            y[j] = 0.5 * (y[j] + s);
         }
     }
 }
@@ -1501,20 +1999,24 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-/// Right-preconditioned GMRES(m) for K·x = b, M = the held factorisation of ½(K+Kᵀ); `b` is
-/// overwritten by x. Modified Gram–Schmidt, Givens rotations, true residual at every restart.
-/// Returns the iteration count.
-fn gmres(an: &mut Analysis, b: &mut [f64], kc: KrylovConfig) -> Result<usize, LinearSolverError> {
+/// Right-preconditioned GMRES(m) for A·x = b, M = the held factorisation (of ½(K+Kᵀ), or of an
+/// older matrix); `b` is overwritten by x. Modified Gram–Schmidt, Givens rotations, true
+/// residual at every restart. Returns the iteration count and the relative residual reached.
+fn gmres(
+    an: &mut Inner,
+    b: &mut [f64],
+    kc: KrylovConfig,
+) -> Result<(usize, f64), LinearSolverError> {
     let n = an.pattern.n;
     let m = kc.restart.max(1);
     let b_norm = dot(b, b).sqrt();
     let mut x = vec![0.0; n];
     if b_norm == 0.0 {
         b.copy_from_slice(&x);
-        return Ok(0);
+        return Ok((0, 0.0));
     }
     let target = kc.tolerance * b_norm;
-    let precondition = |an: &mut Analysis, v: &mut [f64]| {
+    let precondition = |an: &mut Inner, v: &mut [f64]| {
         solve_raw(
             an,
             MatMut::from_column_major_slice_mut(v, n, 1),
@@ -1595,7 +2097,7 @@ fn gmres(an: &mut Analysis, b: &mut [f64], kc: KrylovConfig) -> Result<usize, Li
         }
         if beta <= target {
             b.copy_from_slice(&x);
-            return Ok(iterations);
+            return Ok((iterations, beta / b_norm));
         }
         if (iterations >= kc.max_iterations || k_done == 0)
             && beta <= kc.accept_relative_residual * b_norm
@@ -1617,7 +2119,7 @@ fn gmres(an: &mut Analysis, b: &mut [f64], kc: KrylovConfig) -> Result<usize, Li
 
 /// Hager–Higham estimate of ‖A⁻¹‖₁ (LAPACK `dlacn2`), and the DOF of the largest entry of the
 /// best vector A⁻¹x found, which approximates a null vector when A is nearly singular.
-fn estimate_inverse_norm1(an: &mut Analysis, par: Par) -> (f64, usize) {
+fn estimate_inverse_norm1(an: &mut Inner, par: Par) -> (f64, usize) {
     let n = an.pattern.n;
     if n == 0 {
         return (0.0, 0);
@@ -1638,7 +2140,7 @@ fn estimate_inverse_norm1(an: &mut Analysis, par: Par) -> (f64, usize) {
         best.0
     };
     let norm1 = |v: &[f64]| v.iter().map(|a| a.abs()).sum::<f64>();
-    let solve = |an: &mut Analysis, v: &mut [f64], t: bool| {
+    let solve = |an: &mut Inner, v: &mut [f64], t: bool| {
         solve_raw(an, MatMut::from_column_major_slice_mut(v, n, 1), par, t);
     };
     solve(an, &mut x, false);
@@ -2519,5 +3021,357 @@ mod tests {
             );
             assert_eq!(r1.map(f64::to_bits), r2.map(f64::to_bits));
         }
+    }
+
+    /// A fiber network's node graph: `n_net` network nodes joined by a ring and random fibers;
+    /// every fiber is a 3-node element (a middle node m, the triangle a–m–b), every third fiber
+    /// two elements in a row (a–m₁–c–m₂–b), and node 0 carries a dangling fiber. Returns the
+    /// number of nodes, the edges and the number of nodes that are not network nodes.
+    fn fiber_edges(n_net: usize, rng: &mut ChaCha8Rng) -> (usize, Vec<(usize, usize)>, usize) {
+        let mut fibers = random_edges(n_net, 1, rng);
+        fibers.push((0, usize::MAX));
+        let mut n = n_net;
+        let mut e = Vec::new();
+        let element = |a: usize, b: usize, n: &mut usize, e: &mut Vec<(usize, usize)>| {
+            let m = *n;
+            *n += 1;
+            e.extend([
+                (a.min(m), a.max(m)),
+                (b.min(m), b.max(m)),
+                (a.min(b), a.max(b)),
+            ]);
+        };
+        for (k, &(a, b)) in fibers.iter().enumerate() {
+            let b = if b == usize::MAX {
+                n += 1;
+                n - 1
+            } else {
+                b
+            };
+            if k % 3 == 0 {
+                let c = n;
+                n += 1;
+                element(a, c, &mut n, &mut e);
+                element(c, b, &mut n, &mut e);
+            } else {
+                element(a, b, &mut n, &mut e);
+            }
+        }
+        e.sort_unstable();
+        e.dedup();
+        (n, e, n - n_net)
+    }
+
+    fn condensed(c: LinearSolverConfig) -> LinearSolverConfig {
+        LinearSolverConfig {
+            condense: true,
+            ..c
+        }
+    }
+
+    fn gmres_cfg(f: Factorization) -> LinearSolverConfig {
+        LinearSolverConfig {
+            krylov: Some(KrylovConfig::default()),
+            ..cfg(f, Ordering::NestedDissection)
+        }
+    }
+
+    #[test]
+    fn condensation_eliminates_fiber_interiors_and_solves_the_same_systems() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let (n_nodes, edges, interior) = fiber_edges(60, &mut rng);
+        for (c, symmetric) in [
+            (cfg(Factorization::Lu, Ordering::Amd), false),
+            (gmres_cfg(Factorization::Ldlt), false),
+            (gmres_cfg(Factorization::Cholesky), true),
+        ] {
+            let a = block_matrix(n_nodes, &edges, symmetric, true, 0.0, &mut rng);
+            let b: Vec<f64> = (0..a.nrows())
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let x_full = solve_once(c, &a, &b).unwrap();
+            let mut s = LinearSolver::new(condensed(c));
+            s.analyze(a.symbolic()).unwrap();
+            // every fiber-interior node (middle nodes, the chain nodes c, the dangling end)
+            // (and network nodes left with two fibers, if any)
+            let condensed = s.counters().condensed_nodes;
+            assert!(
+                condensed >= interior,
+                "{c:?}: {condensed} of {interior} interior nodes"
+            );
+            assert_eq!(s.counters().reduced_dimension, (n_nodes - condensed) * BS);
+            s.factor(a.as_ref()).unwrap();
+            let mut x = b.clone();
+            s.solve_in_place(&mut x).unwrap();
+            let res = rel_residual(&a, &x, &b);
+            assert!(res < 1e-10, "{c:?}: residual {res:e}");
+            let diff = norm(
+                &x.iter()
+                    .zip(&x_full)
+                    .map(|(p, q)| p - q)
+                    .collect::<Vec<_>>(),
+            ) / norm(&x_full);
+            assert!(
+                diff < 1e-9,
+                "{c:?}: differs from the uncondensed solve by {diff:e}"
+            );
+            // several right-hand sides at once
+            let mut m = faer::Mat::<f64>::from_fn(a.nrows(), 3, |i, j| b[(i + 17 * j) % b.len()]);
+            s.solve_many(m.as_mut()).unwrap();
+            for j in 0..3 {
+                let bj: Vec<f64> = (0..a.nrows()).map(|i| b[(i + 17 * j) % b.len()]).collect();
+                let xj: Vec<f64> = (0..a.nrows()).map(|i| m[(i, j)]).collect();
+                assert!(rel_residual(&a, &xj, &bj) < 1e-10);
+            }
+        }
+    }
+
+    #[test]
+    fn condensed_inertia_matches_dense_eigenvalues() {
+        let mut rng = ChaCha8Rng::seed_from_u64(32);
+        let (n_nodes, edges, _) = fiber_edges(25, &mut rng);
+        let spd = block_matrix(n_nodes, &edges, true, false, 0.0, &mut rng);
+        let mut ev: Vec<f64> = nalgebra::SymmetricEigen::new(dense(&spd))
+            .eigenvalues
+            .iter()
+            .copied()
+            .collect();
+        ev.sort_by(f64::total_cmp);
+        let k = ev.len() / 3;
+        let (i, _) = (k..2 * k)
+            .map(|i| (i, ev[i + 1] - ev[i]))
+            .fold((k, 0.0), |b, c| if c.1 > b.1 { c } else { b });
+        let sigma = 0.5 * (ev[i] + ev[i + 1]);
+        let mut t = Vec::new();
+        for j in 0..spd.ncols() {
+            for (r, v) in spd
+                .as_ref()
+                .row_idx_of_col(j)
+                .zip(spd.as_ref().val_of_col(j))
+            {
+                t.push(Triplet::new(r, j, if r == j { v - sigma } else { *v }));
+            }
+        }
+        let a = SparseColMat::try_new_from_triplets(spd.nrows(), spd.ncols(), &t).unwrap();
+        let negative = i + 1;
+        let mut s = LinearSolver::new(condensed(gmres_cfg(Factorization::Ldlt)));
+        s.analyze(a.symbolic()).unwrap();
+        assert!(s.counters().condensed_nodes > 0);
+        s.factor(a.as_ref()).unwrap();
+        assert_eq!(s.inertia(), Some((a.nrows() - negative, negative, 0)));
+    }
+
+    /// A + ε·(a random matrix of the same pattern).
+    fn perturbed(
+        a: &SparseColMat<usize, f64>,
+        eps: f64,
+        rng: &mut ChaCha8Rng,
+    ) -> SparseColMat<usize, f64> {
+        let mut p = a.clone();
+        for v in p.val_mut() {
+            *v += eps * rng.random_range(-1.0..1.0);
+        }
+        p
+    }
+
+    #[test]
+    fn stale_factorisation_preconditions_exact_solves_of_the_new_matrix() {
+        let mut rng = ChaCha8Rng::seed_from_u64(33);
+        let (n_nodes, edges, _) = fiber_edges(50, &mut rng);
+        for c in [
+            gmres_cfg(Factorization::Ldlt),
+            cfg(Factorization::Lu, Ordering::Amd),
+            cfg(Factorization::Cholesky, Ordering::Amd),
+        ] {
+            for condense in [false, true] {
+                let symmetric = c.factorization == Factorization::Cholesky;
+                let a = block_matrix(n_nodes, &edges, symmetric, true, 0.0, &mut rng);
+                let a2 = perturbed(&a, 0.05, &mut rng);
+                // the reference: A₂ factorised (LLᵀ without Krylov solves ½(A₂+A₂ᵀ))
+                let reference = if symmetric { sym_part(&a2) } else { a2.clone() };
+                let b: Vec<f64> = (0..a.nrows())
+                    .map(|_| rng.random_range(-1.0..1.0))
+                    .collect();
+                let mut s = LinearSolver::new(LinearSolverConfig { condense, ..c });
+                s.analyze(a.symbolic()).unwrap();
+                s.factor(a.as_ref()).unwrap();
+                assert!(s.factorization_is_current());
+                s.set_matrix(a2.as_ref()).unwrap();
+                assert!(s.is_factored() && !s.factorization_is_current());
+                let mut x = b.clone();
+                s.solve_in_place_exact(&mut x).unwrap();
+                let res = rel_residual(&reference, &x, &b);
+                assert!(
+                    res < 1e-9,
+                    "{c:?} condense {condense}: residual {res:e} against the new matrix"
+                );
+                assert_eq!(s.counters().stale_solves, 1);
+                assert_eq!(
+                    s.counters().factor_count,
+                    1,
+                    "no refactorisation was needed"
+                );
+                assert!(s.counters().last_krylov_iterations > 0);
+            }
+        }
+    }
+
+    #[test]
+    fn stale_solve_that_stalls_refactorises_once() {
+        let mut rng = ChaCha8Rng::seed_from_u64(34);
+        let (n_nodes, edges, _) = fiber_edges(40, &mut rng);
+        let a = block_matrix(n_nodes, &edges, false, true, 0.0, &mut rng);
+        let a2 = perturbed(&a, 2.0, &mut rng);
+        let c = LinearSolverConfig {
+            reuse: Some(ReuseConfig {
+                budget: 1.0,
+                max_stale_iterations: 2,
+            }),
+            ..condensed(gmres_cfg(Factorization::Ldlt))
+        };
+        let mut s = LinearSolver::new(c);
+        s.analyze(a.symbolic()).unwrap();
+        s.factor(a.as_ref()).unwrap();
+        assert!(
+            !s.update(a2.as_ref()).unwrap(),
+            "a fresh factorisation is kept by the first update"
+        );
+        let b: Vec<f64> = (0..a.nrows())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let mut x = b.clone();
+        s.solve_in_place(&mut x).unwrap();
+        assert!(rel_residual(&a2, &x, &b) < 1e-9);
+        assert_eq!(s.counters().fallback_refactorizations, 1);
+        assert_eq!(s.counters().factor_count, 2);
+        assert!(s.factorization_is_current());
+    }
+
+    #[test]
+    fn update_refactorises_once_the_extra_krylov_work_reaches_the_budget() {
+        let mut rng = ChaCha8Rng::seed_from_u64(35);
+        let (n_nodes, edges, _) = fiber_edges(40, &mut rng);
+        let a = block_matrix(n_nodes, &edges, false, true, 0.0, &mut rng);
+        let b: Vec<f64> = (0..a.nrows())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        for (budget, expect_refactor) in [(0.0, true), (1e6, false)] {
+            let c = LinearSolverConfig {
+                reuse: Some(ReuseConfig {
+                    budget,
+                    max_stale_iterations: 100,
+                }),
+                ..gmres_cfg(Factorization::Ldlt)
+            };
+            let mut s = LinearSolver::new(c);
+            s.analyze(a.symbolic()).unwrap();
+            assert!(
+                s.update(a.as_ref()).unwrap(),
+                "nothing held: the first update factorises"
+            );
+            let mut x = b.clone();
+            s.solve_in_place(&mut x).unwrap();
+            let mut m = a.clone();
+            let mut refactored = 0;
+            for _ in 0..3 {
+                m = perturbed(&m, 0.3, &mut rng);
+                refactored += usize::from(s.update(m.as_ref()).unwrap());
+                let mut x = b.clone();
+                s.solve_in_place(&mut x).unwrap();
+                assert!(rel_residual(&m, &x, &b) < 1e-9);
+            }
+            // budget 0: every stale solve that needed more iterations than a fresh one pays
+            if expect_refactor {
+                assert!(refactored >= 1, "budget 0 never refactorised");
+            } else {
+                assert_eq!(refactored, 0);
+                assert_eq!(s.counters().reused_factorizations, 3);
+            }
+        }
+        // without a reuse rule every update factorises
+        let mut s = LinearSolver::new(gmres_cfg(Factorization::Ldlt));
+        s.analyze(a.symbolic()).unwrap();
+        assert!(s.update(a.as_ref()).unwrap() && s.update(a.as_ref()).unwrap());
+    }
+
+    #[test]
+    fn no_matrix_no_iterative_solve() {
+        let mut rng = ChaCha8Rng::seed_from_u64(36);
+        let (n_nodes, edges, _) = fiber_edges(20, &mut rng);
+        let a = block_matrix(n_nodes, &edges, false, true, 0.0, &mut rng);
+        let mut s = LinearSolver::new(condensed(gmres_cfg(Factorization::Ldlt)));
+        s.analyze(a.symbolic()).unwrap();
+        assert!(matches!(s.refactor(), Err(LinearSolverError::NoMatrix)));
+        s.factor(a.as_ref()).unwrap();
+        let mut bad = a.clone();
+        bad.val_mut()[3] = f64::NAN;
+        assert!(matches!(
+            s.set_matrix(bad.as_ref()),
+            Err(LinearSolverError::NonFinite { .. })
+        ));
+        // the factorisation is kept, but GMRES has no matrix to work with
+        assert!(s.is_factored());
+        assert!(matches!(
+            s.solve_in_place(&mut vec![1.0; a.nrows()]),
+            Err(LinearSolverError::NoMatrix)
+        ));
+    }
+
+    #[test]
+    fn singular_condensed_block_names_its_node() {
+        let mut rng = ChaCha8Rng::seed_from_u64(37);
+        let (n_nodes, edges, _) = fiber_edges(20, &mut rng);
+        let mut a = block_matrix(n_nodes, &edges, false, true, 0.0, &mut rng);
+        // zero the whole row and column block of the last node (a middle node)
+        let victim = n_nodes - 1;
+        let (sym, val) = a.parts_mut();
+        for j in 0..sym.ncols() {
+            for (k, i) in (sym.col_ptr()[j]..sym.col_ptr()[j + 1]).zip(sym.row_idx_of_col(j)) {
+                if i / 6 == victim || j / 6 == victim {
+                    val[k] = 0.0;
+                }
+            }
+        }
+        let mut s = LinearSolver::new(condensed(gmres_cfg(Factorization::Ldlt)));
+        s.analyze(a.symbolic()).unwrap();
+        match s.factor(a.as_ref()) {
+            Err(LinearSolverError::Singular { node, .. }) => assert_eq!(node, victim),
+            other => panic!("expected Singular, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn condensed_solves_do_not_depend_on_the_thread_count() {
+        let mut rng = ChaCha8Rng::seed_from_u64(38);
+        let (n_nodes, edges, _) = fiber_edges(300, &mut rng);
+        let a = block_matrix(n_nodes, &edges, false, true, 0.0, &mut rng);
+        let a2 = perturbed(&a, 0.1, &mut rng);
+        let b: Vec<f64> = (0..a.nrows())
+            .map(|i| ((i * 7919) % 101) as f64 / 101.0 - 0.5)
+            .collect();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let mut s = LinearSolver::new(condensed(gmres_cfg(Factorization::Ldlt)));
+                s.analyze(a.symbolic()).unwrap();
+                s.factor(a.as_ref()).unwrap();
+                let mut x = b.clone();
+                s.solve_in_place(&mut x).unwrap();
+                s.set_matrix(a2.as_ref()).unwrap();
+                let mut y = b.clone();
+                s.solve_in_place(&mut y).unwrap();
+                (x, y)
+            })
+        };
+        let (x1, y1) = run(1);
+        let (x2, y2) = run(2);
+        assert!(x1
+            .iter()
+            .zip(&x2)
+            .chain(y1.iter().zip(&y2))
+            .all(|(p, q)| p.to_bits() == q.to_bits()));
     }
 }

@@ -214,10 +214,39 @@ pub struct SolveReport {
     pub factor_seconds: f64,
     /// Wall time in triangular solves, s.
     pub solve_seconds: f64,
+    /// Numeric factorisations (the Newton iterations' and those of `end_step`, e.g. tangents).
+    pub factorizations: usize,
+    /// Newton iterations that solved with the factorisation of an earlier iterate's tangent
+    /// (GMRES preconditioned by it, [`crate::linear_solver::ReuseConfig`]).
+    pub reused_factorizations: usize,
+    /// GMRES iterations of all linear solves.
+    pub krylov_iterations: usize,
     /// Per-iteration records (if `log_iterations`).
     pub log: Vec<IterationRecord>,
     /// Why each cut step failed: (λ it aimed at, reason).
     pub cut_reasons: Vec<(f64, String)>,
+}
+
+impl SolveReport {
+    /// Adds the counts and times of `r` (a later solve) to these; the final residual and energy
+    /// become those of `r`.
+    pub fn absorb(&mut self, r: &SolveReport) {
+        self.steps += r.steps;
+        self.step_cuts += r.step_cuts;
+        self.iterations += r.iterations;
+        self.line_search_evaluations += r.line_search_evaluations;
+        self.damped_iterations += r.damped_iterations;
+        self.final_residual_norm = r.final_residual_norm;
+        self.energy = r.energy;
+        self.assembly_seconds += r.assembly_seconds;
+        self.factor_seconds += r.factor_seconds;
+        self.solve_seconds += r.solve_seconds;
+        self.factorizations += r.factorizations;
+        self.reused_factorizations += r.reused_factorizations;
+        self.krylov_iterations += r.krylov_iterations;
+        self.log.extend(r.log.iter().cloned());
+        self.cut_reasons.extend(r.cut_reasons.iter().cloned());
+    }
 }
 
 /// Why a path solve failed. The state is left at the last converged point (`lambda_reached`).
@@ -340,11 +369,45 @@ impl NewtonSolver {
         lambda_end: f64,
     ) -> Result<SolveReport, NewtonError> {
         self.prepare(problem)?;
+        // Every solve starts from a fresh factorisation, so that its result depends on the state
+        // it starts from and not on the solves before it (a state restored by an FMU host then
+        // continues bit for bit); reuse works within the solve's iterations and steps.
+        self.linear.discard_factorization();
+        let before = self.linear.counters().clone();
         let mut report = SolveReport::default();
+        let result = self.solve_path_inner(problem, state, lambda_start, lambda_end, &mut report);
+        let after = self.linear.counters();
+        let count = |r: &mut SolveReport| {
+            r.factorizations = after.factor_count - before.factor_count;
+            r.reused_factorizations = after.reused_factorizations - before.reused_factorizations;
+            r.krylov_iterations = after.krylov_iterations - before.krylov_iterations;
+        };
+        match result {
+            Ok(()) => {
+                count(&mut report);
+                Ok(report)
+            }
+            Err(mut e) => {
+                if let NewtonError::NotConverged { report: r, .. } = &mut e {
+                    count(r);
+                }
+                Err(e)
+            }
+        }
+    }
+
+    fn solve_path_inner<P: NonlinearProblem>(
+        &mut self,
+        problem: &mut P,
+        state: &mut P::State,
+        lambda_start: f64,
+        lambda_end: f64,
+        report: &mut SolveReport,
+    ) -> Result<(), NewtonError> {
         let span = lambda_end - lambda_start;
         if span == 0.0 {
             let (norm, energy) = self
-                .residual_only(problem, state, lambda_end, &mut report)
+                .residual_only(problem, state, lambda_end, report)
                 .map_err(|e| NewtonError::NotConverged {
                     lambda_start,
                     lambda_end,
@@ -356,7 +419,7 @@ impl NewtonSolver {
                 })?;
             report.final_residual_norm = norm;
             report.energy = energy;
-            return Ok(report);
+            return Ok(());
         }
         let max_step = span.abs() / self.config.initial_steps.max(1) as f64;
         let min_step = span.abs() * self.config.min_step_fraction;
@@ -378,7 +441,7 @@ impl NewtonSolver {
             };
             let saved = state.clone();
             let iterations_before = report.iterations;
-            match self.solve_step(problem, state, lambda, target, &mut report) {
+            match self.solve_step(problem, state, lambda, target, report) {
                 StepOutcome::Converged {
                     residual_norm,
                     energy,
@@ -393,7 +456,7 @@ impl NewtonSolver {
                             this_step,
                             residual_norm,
                             reason,
-                            report,
+                            std::mem::take(report),
                         ));
                     }
                     report.steps += 1;
@@ -428,13 +491,13 @@ impl NewtonSolver {
                             this_step,
                             residual_norm,
                             reason,
-                            report,
+                            std::mem::take(report),
                         ));
                     }
                 }
             }
         }
-        Ok(report)
+        Ok(())
     }
 
     fn residual_only<P: NonlinearProblem>(
@@ -576,7 +639,7 @@ impl NewtonSolver {
             // Newton direction.
             let t0 = Instant::now();
             let pattern = problem.pattern();
-            if let Err(e) = self.linear.factor(pattern.matrix(&self.tangent)) {
+            if let Err(e) = self.linear.update(pattern.matrix(&self.tangent)) {
                 report.factor_seconds += t0.elapsed().as_secs_f64();
                 return StepOutcome::Failed {
                     residual_norm: rn,

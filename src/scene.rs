@@ -242,6 +242,11 @@ pub struct SolverConfig {
     /// (dimensionless, in (0, 1)); not used by `lu`. Default 1e-10
     /// ([`crate::linear_solver::KrylovConfig`]).
     pub krylov_tolerance: f64,
+    /// `ldlt_gmres`: how long a factorisation is kept as the preconditioner of later Newton
+    /// iterations and time steps of one solve, as the extra GMRES work it may cost before it is
+    /// replaced, in factorisations (dimensionless, ≥ 0; 0: a factorisation at every Newton
+    /// iteration; [`crate::linear_solver::ReuseConfig`]). Default 0.
+    pub factorization_reuse: f64,
     /// Mixed (stress) control: tolerances and outer iterations.
     pub mixed: MixedControlConfig,
 }
@@ -256,6 +261,7 @@ impl Default for SolverConfig {
             max_iterations: 25,
             linear_solver: LinearSolverKind::LdltGmres,
             krylov_tolerance: crate::linear_solver::KrylovConfig::default().tolerance,
+            factorization_reuse: 0.0,
             mixed: MixedControlConfig::default(),
         }
     }
@@ -1212,6 +1218,15 @@ impl Scene {
                 format!(
                     "must lie strictly between 0 and 1 (a relative residual), got {}",
                     s.krylov_tolerance
+                ),
+            ));
+        }
+        if !(s.factorization_reuse >= 0.0 && s.factorization_reuse.is_finite()) {
+            return Err(Problem::at(
+                vec![key("solver"), key("factorization_reuse")],
+                format!(
+                    "must be a finite number ≥ 0 (extra GMRES work in factorisations; 0: refactorise every Newton iteration), got {}",
+                    s.factorization_reuse
                 ),
             ));
         }

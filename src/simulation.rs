@@ -18,6 +18,7 @@ use nalgebra::{Matrix3, SMatrix};
 use crate::beam::{BeamSection, Interpolation};
 use crate::control::{ControlError, LoadReport, RveSolver, StressMask};
 use crate::homogenize::cauchy_stress;
+use crate::linear_solver::ReuseConfig;
 use crate::model::{check_deformation_gradient, Discretisation, RveGeometry};
 use crate::network::{self, Network};
 use crate::newton::NewtonConfig;
@@ -286,6 +287,12 @@ pub fn newton_config(scene: &Scene) -> NewtonConfig {
             let mut c = NewtonConfig::network();
             if let Some(k) = c.linear_solver.krylov.as_mut() {
                 k.tolerance = s.krylov_tolerance;
+            }
+            if s.factorization_reuse > 0.0 {
+                c.linear_solver.reuse = Some(ReuseConfig {
+                    budget: s.factorization_reuse,
+                    ..ReuseConfig::default()
+                });
             }
             c
         }

@@ -66,6 +66,11 @@ pub const NAMED: &[NamedKnob] = &[
         about: "GMRES relative residual of ldlt_gmres's linear solves",
     },
     NamedKnob {
+        name: "reuse",
+        key: Some("solver.factorization_reuse"),
+        about: "extra GMRES work (in factorisations) a kept factorisation may cost; 0: refactorise every iteration",
+    },
+    NamedKnob {
         name: "anneal_moves",
         key: Some("rve.anneal_moves_per_node"),
         about: "network generator: annealing move cap per node (its stopping rule)",

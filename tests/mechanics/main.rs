@@ -5,3 +5,4 @@
 mod beam_verification;
 mod hard_cases;
 mod rve;
+mod solver_reuse;

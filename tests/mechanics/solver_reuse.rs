@@ -1,0 +1,139 @@
+//! Reused factorisations (`solver.factorization_reuse`, [`ReuseConfig`]) against the plain
+//! Newton–Raphson with a factorisation per iteration: the same states and stresses to within
+//! the Newton tolerance, the same consistent tangent, fewer factorisations, and a solve that
+//! depends only on the state it starts from (so a rolled-back step repeats bit for bit).
+
+use nalgebra::{Matrix3, Vector3};
+
+use homeostat::beam::BeamSection;
+use homeostat::control::RveSolver;
+use homeostat::effects::{drag, Effects};
+use homeostat::linear_solver::ReuseConfig;
+use homeostat::model::{self, Discretisation, RveGeometry};
+use homeostat::newton::NewtonConfig;
+use homeostat::rve::Rve;
+
+fn network() -> RveGeometry {
+    model::random_geometry(60, Vector3::new(18.0, 18.0, 18.0), 3, 5)
+}
+
+fn config(reuse: Option<f64>) -> NewtonConfig {
+    let mut c = NewtonConfig {
+        log_iterations: false,
+        ..NewtonConfig::network()
+    };
+    c.linear_solver.reuse = reuse.map(|budget| ReuseConfig {
+        budget,
+        ..ReuseConfig::default()
+    });
+    c
+}
+
+fn solver(g: &RveGeometry, effects: Effects, config: NewtonConfig) -> RveSolver {
+    let rve = Rve::new(
+        g,
+        BeamSection::collagen(),
+        Discretisation::default(),
+        effects,
+        0,
+    )
+    .unwrap();
+    RveSolver::new(rve, config)
+}
+
+fn water() -> Effects {
+    drag::background(drag::WATER_VISCOSITY).unwrap()
+}
+
+fn stretch(e33: f64) -> Matrix3<f64> {
+    let mut f = Matrix3::identity();
+    f[(2, 2)] = 1.0 + e33;
+    f
+}
+
+fn rel(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
+    (a - b).amax() / b.amax().max(a.amax())
+}
+
+fn largest_position_difference(a: &RveSolver, b: &RveSolver) -> f64 {
+    a.state
+        .nodes
+        .positions
+        .iter()
+        .zip(&b.state.nodes.positions)
+        .map(|(p, q)| (p - q).norm())
+        .fold(0.0, f64::max)
+}
+
+/// A ramp to 1.6 % in four communication steps of four internal steps each, then a hold: each
+/// call is one solve whose later iterations and steps may reuse a factorisation.
+const PROTOCOL: [(f64, f64); 5] = [
+    (0.004, 4.0),
+    (0.008, 4.0),
+    (0.012, 4.0),
+    (0.016, 4.0),
+    (0.016, 4.0),
+];
+
+#[test]
+fn reused_factorisations_change_no_result_beyond_the_newton_tolerance() {
+    let g = network();
+    let mut plain = solver(&g, water(), config(None));
+    let mut reuse = solver(&g, water(), config(Some(1.0)));
+    let (mut iterations, mut fact_plain, mut fact_reuse, mut reused) = (0, 0, 0, 0);
+    for (k, &(e, duration)) in PROTOCOL.iter().enumerate() {
+        let a = plain.advance(&stretch(e), duration, 1.0).unwrap().newton;
+        let b = reuse.advance(&stretch(e), duration, 1.0).unwrap().newton;
+        iterations += a.iterations;
+        fact_plain += a.factorizations;
+        fact_reuse += b.factorizations;
+        reused += b.reused_factorizations;
+        assert_eq!(a.reused_factorizations, 0);
+        let (pa, pb) = (plain.stress().unwrap(), reuse.stress().unwrap());
+        // Both solves stop at ‖r‖ ≤ 1e-8 pN; the states they stop at differ by ‖K⁻¹‖·1e-8.
+        assert!(rel(&pa, &pb) < 1e-7, "call {k}: P {pa} vs {pb}");
+        let dx = largest_position_difference(&plain, &reuse);
+        assert!(dx < 1e-7, "call {k}: positions differ by {dx:e} µm");
+    }
+    assert_eq!(
+        fact_plain, iterations,
+        "the plain solver factorises every iteration"
+    );
+    assert!(reused > 0, "no Newton iteration reused a factorisation");
+    assert!(
+        fact_reuse < fact_plain,
+        "reuse saved no factorisation: {fact_reuse} vs {fact_plain}"
+    );
+    // The consistent tangent is solved with a fresh factorisation whatever the Newton
+    // iterations did, so it is that of the plain solver at (almost) the same state.
+    let (ta, tb) = (plain.tangent().unwrap(), reuse.tangent().unwrap());
+    let d = (ta - tb).amax() / ta.amax();
+    assert!(
+        d < 1e-6,
+        "tangents differ by {d:.3e} (relative to the largest entry)"
+    );
+}
+
+#[test]
+fn a_solve_with_reuse_depends_only_on_the_state_it_starts_from() {
+    let g = network();
+    let mut s = solver(&g, water(), config(Some(1.0)));
+    s.advance(&stretch(0.004), 4.0, 1.0).unwrap();
+    let saved = s.state.clone();
+    let first = s.advance(&stretch(0.008), 4.0, 1.0).unwrap().newton;
+    let (state, p) = (s.state.clone(), s.stress().unwrap());
+    // Roll back and repeat: the factorisation held from the first attempt is not used.
+    s.state = saved.clone();
+    let again = s.advance(&stretch(0.008), 4.0, 1.0).unwrap().newton;
+    assert_eq!(s.state.nodes, state.nodes);
+    assert_eq!(s.stress().unwrap(), p);
+    assert_eq!(
+        (first.iterations, first.factorizations),
+        (again.iterations, again.factorizations)
+    );
+    // A second solver given the saved state gives the same bits.
+    let mut t = solver(&g, water(), config(Some(1.0)));
+    t.state = saved;
+    t.advance(&stretch(0.008), 4.0, 1.0).unwrap();
+    assert_eq!(t.state.nodes, state.nodes);
+}
