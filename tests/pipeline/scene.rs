@@ -400,6 +400,14 @@ fn out_of_range_values() {
             "between 0 and 1",
         );
     }
+    for bad in ["-1.0", "nan", "inf"] {
+        assert_error(
+            &format!("[solver]\nfactorization_reuse = {bad}\n"),
+            2,
+            "solver.factorization_reuse",
+            "finite number ≥ 0",
+        );
+    }
     assert_error(
         "[rve]\nanneal_moves_per_node = 0\n",
         2,

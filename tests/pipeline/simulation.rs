@@ -406,3 +406,17 @@ fn krylov_tolerance_reaches_the_linear_solver() {
     scene.solver.krylov_tolerance = 1e-4;
     assert_eq!(tol(&scene), 1e-4);
 }
+
+/// `solver.factorization_reuse` reaches the linear solver as its reuse budget; 0 (the
+/// default) is a factorisation per Newton iteration.
+#[test]
+fn factorization_reuse_reaches_the_linear_solver() {
+    use homeostat::simulation::newton_config;
+    let mut scene = Scene::default();
+    assert_eq!(newton_config(&scene).linear_solver.reuse, None);
+    scene.solver.factorization_reuse = 2.0;
+    assert_eq!(
+        newton_config(&scene).linear_solver.reuse.map(|r| r.budget),
+        Some(2.0)
+    );
+}
