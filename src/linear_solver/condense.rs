@@ -47,7 +47,7 @@ pub(crate) struct Reduction {
     numeric: Vec<Numeric>,
     /// (positive, negative, zero) eigenvalue counts of the symmetric parts of the condensed
     /// blocks, from the last [`Reduction::condense`] with inertia requested.
-    pub(crate) inertia: (usize, usize, usize),
+    pub(crate) inertia: Inertia,
 }
 
 /// One set of eliminated nodes C with its kept neighbours B.
@@ -60,6 +60,9 @@ struct Component {
     /// of the update in S's values (c = 6·|C|, b = 6·|B|).
     offset: usize,
 }
+
+/// Counts of positive, negative and zero eigenvalues.
+type Inertia = (usize, usize, usize);
 
 #[derive(Debug)]
 struct Numeric {
@@ -328,7 +331,7 @@ impl Reduction {
         }
         let get = |p: u32| if p == NONE32 { 0.0 } else { a[p as usize] };
         let this = &*self;
-        let results: Vec<Result<(Numeric, (usize, usize, usize)), LinearSolverError>> = this
+        let results: Vec<Result<(Numeric, Inertia), LinearSolverError>> = this
             .comps
             .par_iter()
             .map(|comp| {
@@ -461,7 +464,7 @@ impl Reduction {
 
 /// Signs of the eigenvalues of ½(A+Aᵀ): (positive, negative, zero); Cholesky first (the usual
 /// positive definite case costs one small factorisation), eigenvalues otherwise.
-fn symmetric_inertia(a: &DMatrix<f64>) -> (usize, usize, usize) {
+fn symmetric_inertia(a: &DMatrix<f64>) -> Inertia {
     let s = (a + a.transpose()) * 0.5;
     let n = s.nrows();
     if s.clone().cholesky().is_some() {
