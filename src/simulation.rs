@@ -45,14 +45,16 @@ pub enum SimulationError {
     #[error("{0}")]
     Invalid(String),
     /// A step could not be completed; the state is the one at `time` (s).
-    #[error("step {step} at t = {time} s could not be completed: {source}")]
+    // The cause is part of the message and deliberately not an error `source`: a report that
+    // prints the chain (`{:#}`) would otherwise repeat it.
+    #[error("step {step} at t = {time} s could not be completed: {cause}")]
     Step {
         /// Internal step index that failed.
         step: u64,
         /// Time of the last converged state (s).
         time: f64,
         /// Cause.
-        source: ControlError,
+        cause: ControlError,
     },
     /// Evaluating an output failed.
     #[error("output: {0}")]
@@ -505,10 +507,10 @@ impl Simulation {
         } else {
             self.solver.advance(&target.f, dt, dt)
         };
-        let report = result.map_err(|source| SimulationError::Step {
+        let report = result.map_err(|cause| SimulationError::Step {
             step: self.step_index() + 1,
             time: t0,
-            source,
+            cause,
         })?;
         // Times from the step index (no drift); the solver's own sum may differ by round-off.
         let state = &mut self.solver.state;
@@ -623,4 +625,31 @@ pub fn scene_dir(path: &Path) -> PathBuf {
         .map(Path::to_path_buf)
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or_else(|| PathBuf::from("."))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::newton::ProblemError;
+
+    /// A failed step's message names its cause once, also when a report prints the whole
+    /// chain of sources (`anyhow`'s `{:#}`, as `homeostat run` and `homeostat study` do).
+    #[test]
+    fn a_failed_step_names_its_cause_once() {
+        let e = SimulationError::Step {
+            step: 3,
+            time: 2.0,
+            cause: ControlError::Problem(ProblemError("singular matrix near DOF 7".into())),
+        };
+        let chain = format!("{:#}", anyhow::Error::from(e));
+        assert_eq!(
+            chain.matches("singular matrix near DOF 7").count(),
+            1,
+            "{chain}"
+        );
+        assert!(
+            chain.starts_with("step 3 at t = 2 s could not be completed"),
+            "{chain}"
+        );
+    }
 }
