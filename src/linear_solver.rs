@@ -2781,28 +2781,7 @@ mod tests {
         let n_nodes = 25;
         let edges = random_edges(n_nodes, 2, &mut rng);
         let spd = block_matrix(n_nodes, &edges, true, false, 0.0, &mut rng);
-        let eig = nalgebra::SymmetricEigen::new(dense(&spd)).eigenvalues;
-        let mut ev: Vec<f64> = eig.iter().copied().collect();
-        ev.sort_by(|a, b| a.partial_cmp(b).unwrap());
-        // shift into the spectrum, halfway between two well-separated eigenvalues
-        let k = ev.len() / 3;
-        let (i, _) = (k..2 * k)
-            .map(|i| (i, ev[i + 1] - ev[i]))
-            .fold((k, 0.0), |b, c| if c.1 > b.1 { c } else { b });
-        let sigma = 0.5 * (ev[i] + ev[i + 1]);
-        let mut t = Vec::new();
-        for j in 0..spd.ncols() {
-            for (r, v) in spd
-                .as_ref()
-                .row_idx_of_col(j)
-                .zip(spd.as_ref().val_of_col(j))
-            {
-                t.push(Triplet::new(r, j, if r == j { v - sigma } else { *v }));
-            }
-        }
-        let a = SparseColMat::try_new_from_triplets(spd.nrows(), spd.ncols(), &t).unwrap();
-        let negative = ev.iter().filter(|&&e| e < sigma).count();
-        assert_eq!(negative, i + 1);
+        let (a, negative) = shifted_into_the_spectrum(&spd);
         let eig_a = nalgebra::SymmetricEigen::new(dense(&a)).eigenvalues;
         assert_eq!(eig_a.iter().filter(|&&e| e < 0.0).count(), negative);
         for o in [Ordering::Amd, Ordering::NestedDissection] {
@@ -3131,7 +3110,20 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(32);
         let (n_nodes, edges, _) = fiber_edges(25, &mut rng);
         let spd = block_matrix(n_nodes, &edges, true, false, 0.0, &mut rng);
-        let mut ev: Vec<f64> = nalgebra::SymmetricEigen::new(dense(&spd))
+        let (a, negative) = shifted_into_the_spectrum(&spd);
+        let mut s = LinearSolver::new(condensed(gmres_cfg(Factorization::Ldlt)));
+        s.analyze(a.symbolic()).unwrap();
+        assert!(s.counters().condensed_nodes > 0);
+        s.factor(a.as_ref()).unwrap();
+        assert_eq!(s.inertia(), Some((a.nrows() - negative, negative, 0)));
+    }
+
+    /// `spd` − σI with σ halfway between two well-separated eigenvalues in the middle third of
+    /// the spectrum (dense reference), and the number of its negative eigenvalues.
+    fn shifted_into_the_spectrum(
+        spd: &SparseColMat<usize, f64>,
+    ) -> (SparseColMat<usize, f64>, usize) {
+        let mut ev: Vec<f64> = nalgebra::SymmetricEigen::new(dense(spd))
             .eigenvalues
             .iter()
             .copied()
@@ -3153,12 +3145,7 @@ mod tests {
             }
         }
         let a = SparseColMat::try_new_from_triplets(spd.nrows(), spd.ncols(), &t).unwrap();
-        let negative = i + 1;
-        let mut s = LinearSolver::new(condensed(gmres_cfg(Factorization::Ldlt)));
-        s.analyze(a.symbolic()).unwrap();
-        assert!(s.counters().condensed_nodes > 0);
-        s.factor(a.as_ref()).unwrap();
-        assert_eq!(s.inertia(), Some((a.nrows() - negative, negative, 0)));
+        (a, ev.iter().filter(|&&e| e < sigma).count())
     }
 
     /// A + ε·(a random matrix of the same pattern).
