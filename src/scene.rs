@@ -242,8 +242,8 @@ pub struct SolverConfig {
     /// (dimensionless, in (0, 1)); not used by `lu`. Default 1e-10
     /// ([`crate::linear_solver::KrylovConfig`]).
     pub krylov_tolerance: f64,
-    /// `ldlt_gmres`: how long a factorisation is kept as the preconditioner of later Newton
-    /// iterations and time steps of one solve, as the extra GMRES work it may cost before it is
+    /// `ldlt_gmres`: how long a factorisation is kept as the preconditioner of the later Newton
+    /// iterations of one internal time step, as the extra GMRES work it may cost before it is
     /// replaced, in factorisations (dimensionless, ≥ 0; 0: a factorisation at every Newton
     /// iteration; [`crate::linear_solver::ReuseConfig`]). Default 0.
     pub factorization_reuse: f64,
