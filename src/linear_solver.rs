@@ -2379,10 +2379,14 @@ mod tests {
         v.iter().map(|x| x * x).sum::<f64>().sqrt()
     }
 
+    /// ‖x − y‖/‖y‖.
+    fn rel_diff(x: &[f64], y: &[f64]) -> f64 {
+        let d: Vec<f64> = x.iter().zip(y).map(|(p, q)| p - q).collect();
+        norm(&d) / norm(y)
+    }
+
     fn rel_residual(a: &SparseColMat<usize, f64>, x: &[f64], b: &[f64]) -> f64 {
-        let ax = matvec(a, x);
-        let r: Vec<f64> = ax.iter().zip(b).map(|(p, q)| p - q).collect();
-        norm(&r) / norm(b)
+        rel_diff(&matvec(a, x), b)
     }
 
     fn dense(a: &SparseColMat<usize, f64>) -> nalgebra::DMatrix<f64> {
@@ -2449,12 +2453,7 @@ mod tests {
                     res < 1e-12,
                     "{f:?} {o:?} n_nodes={n_nodes}: residual {res:e}"
                 );
-                let err = norm(
-                    &x.iter()
-                        .zip(&x_true)
-                        .map(|(p, q)| p - q)
-                        .collect::<Vec<_>>(),
-                ) / norm(&x_true);
+                let err = rel_diff(&x, &x_true);
                 assert!(err < 1e-10, "{f:?} {o:?}: error {err:e}");
             }
         }
@@ -2474,12 +2473,7 @@ mod tests {
             let x = solve_once(cfg(f, o), &a, &b).unwrap();
             let res = rel_residual(&a, &x, &b);
             assert!(res < 1e-12, "{f:?}/{o:?}: residual {res:e}");
-            let err = norm(
-                &x.iter()
-                    .zip(&x_true)
-                    .map(|(p, q)| p - q)
-                    .collect::<Vec<_>>(),
-            ) / norm(&x_true);
+            let err = rel_diff(&x, &x_true);
             assert!(err < 1e-11, "{f:?}/{o:?}: error {err:e}");
         }
     }
@@ -3084,12 +3078,7 @@ mod tests {
             s.solve_in_place(&mut x).unwrap();
             let res = rel_residual(&a, &x, &b);
             assert!(res < 1e-10, "{c:?}: residual {res:e}");
-            let diff = norm(
-                &x.iter()
-                    .zip(&x_full)
-                    .map(|(p, q)| p - q)
-                    .collect::<Vec<_>>(),
-            ) / norm(&x_full);
+            let diff = rel_diff(&x, &x_full);
             assert!(
                 diff < 1e-9,
                 "{c:?}: differs from the uncondensed solve by {diff:e}"
