@@ -304,7 +304,7 @@ fn the_material_point_rolls_back_bit_for_bit_with_cells_and_its_tangent_is_the_s
     let g = network();
     let text = CELLS
         .replace("[protocol]\nkind = \"hold\"\nduration = 6.0\n", "")
-        .replace("time_step = 1.0", "time_step = 0.5\nlinear_solver = \"lu\"");
+        .replace("time_step = 1.0", "time_step = 0.5");
     let mut m = RveMaterialPoint::new(Simulation::new(scene(&text), &g).unwrap()).unwrap();
     let f1 = Matrix3::identity();
     for k in 0..4 {
@@ -355,10 +355,7 @@ fn the_tangent_of_a_step_carries_the_rest_lengths_of_stress_fibers_formed_inside
     let g = network();
     let text = CELLS
         .replace("[protocol]\nkind = \"hold\"\nduration = 6.0\n", "")
-        .replace(
-            "time_step = 1.0",
-            "time_step = 0.25\nlinear_solver = \"lu\"",
-        );
+        .replace("time_step = 1.0", "time_step = 0.25");
     let mut m = RveMaterialPoint::new(Simulation::new(scene(&text), &g).unwrap()).unwrap();
     let formed = |m: &RveMaterialPoint| {
         m.outputs()

@@ -316,7 +316,7 @@ fn the_material_point_rolls_back_bit_for_bit_with_linkers_forming_and_breaking()
             "[protocol]\nkind = \"simple_shear\"\ncomponent = [1, 3]\namount = 0.0\nduration = 6.0\n",
             "",
         )
-        .replace("time_step = 1.0", "time_step = 0.5\nlinear_solver = \"lu\"");
+        .replace("time_step = 1.0", "time_step = 0.5");
     let mut m = RveMaterialPoint::new(Simulation::new(scene(&t), &g).unwrap()).unwrap();
     for k in 0..2 {
         let f = Matrix3::new(1.0, 0.0, 0.01 * k as f64, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0);
@@ -363,10 +363,7 @@ fn the_tangent_of_a_step_carries_the_references_of_linkers_formed_inside_it() {
         let full = text(&format!("{joint}\nunbinding_rate = 0.0"), 0.0);
         let (head, tail) = full.split_at(full.find("[protocol]").unwrap());
         let t = format!("{head}{}", &tail[tail.find("[solver]").unwrap()..])
-            .replace(
-                "time_step = 1.0",
-                "time_step = 0.25\nlinear_solver = \"lu\"",
-            )
+            .replace("time_step = 1.0", "time_step = 0.25")
             .replace("binding_rate = 0.2", "binding_rate = 0.02");
         let mut m = RveMaterialPoint::new(Simulation::new(scene(&t), &g).unwrap()).unwrap();
         let formed = |m: &RveMaterialPoint| {
