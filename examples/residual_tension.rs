@@ -362,5 +362,61 @@ fn main() -> Result<()> {
     for r in &rows {
         println!("{r}");
     }
+    println!();
+    println!("{}", summary(&args, &rows));
     Ok(())
+}
+
+/// The Markdown table of docs/VALIDATION.md: per case, over the requested seeds found in
+/// runs.csv, the mean p_h and the RMT fraction at each report time as mean [min, max].
+fn summary(args: &Args, rows: &[String]) -> String {
+    let n_report = args.report.len();
+    let mut out = String::from("| case | seeds | p_h mean (Pa) |");
+    for r in &args.report {
+        let _ = write!(out, " RMT at +{r} s: mean [min, max] |");
+    }
+    out.push_str(" linkers bound at the end / formed / broken (mean) | wall per run (s, mean) |\n|---|---|---|");
+    out.push_str(&"---|".repeat(n_report + 2));
+    for case in &args.cases {
+        let fields: Vec<Vec<f64>> = rows
+            .iter()
+            .map(|r| r.split(',').collect::<Vec<_>>())
+            .filter(|f| {
+                f.len() == 13 + n_report
+                    && f[0].parse::<f64>().ok() == Some(args.edge)
+                    && f[1] == case
+                    && f[2].parse().is_ok_and(|s: u64| args.seeds.contains(&s))
+            })
+            .map(|f| {
+                f[4..]
+                    .iter()
+                    .map(|v| v.parse().unwrap_or(f64::NAN))
+                    .collect()
+            })
+            .collect();
+        if fields.is_empty() {
+            continue;
+        }
+        let mean = |k: usize| fields.iter().map(|f| f[k]).sum::<f64>() / fields.len() as f64;
+        let min = |k: usize| fields.iter().map(|f| f[k]).fold(f64::INFINITY, f64::min);
+        let max = |k: usize| {
+            fields
+                .iter()
+                .map(|f| f[k])
+                .fold(f64::NEG_INFINITY, f64::max)
+        };
+        let _ = write!(out, "\n| {case} | {} | {:.4} |", fields.len(), mean(0));
+        for k in 1..=n_report {
+            let _ = write!(out, " {:+.4} [{:+.4}, {:+.4}] |", mean(k), min(k), max(k));
+        }
+        let _ = write!(
+            out,
+            " {:.1} / {:.1} / {:.1} | {:.0} |",
+            mean(n_report + 1),
+            mean(n_report + 2),
+            mean(n_report + 3),
+            mean(n_report + 8)
+        );
+    }
+    out
 }
