@@ -24,6 +24,11 @@ pub struct Run {
     pub plateau: Option<f64>,
     /// With cells: the first time p reaches 90 % of the plateau (s).
     pub t90: Option<f64>,
+    /// With cells disrupted before the end (`effects.cells.disrupt_time`, experiment E5): the
+    /// residual fraction p(end)/p_h (1), see [`residual_fraction`]. Absent from runs recorded
+    /// before it was measured.
+    #[serde(default)]
+    pub residual_fraction: Option<f64>,
     /// Wall time of the network's generation or reading (s).
     pub network_seconds: f64,
     /// Wall time of the simulation, tangent included (s).
@@ -71,6 +76,29 @@ pub fn homeostasis_readings(t: &[f64], p: &[f64]) -> (f64, Option<f64>) {
     (plateau, t90)
 }
 
+/// The homeostatic tension p_h (Pa) of a run whose cells are disrupted at `disrupt` (s): the
+/// mean of p = tr(P)/3 over the samples in [t_d − 10 s, t_d]. `None` without such a sample.
+pub fn homeostatic_tension_before(t: &[f64], p: &[f64], disrupt: f64) -> Option<f64> {
+    let window: Vec<f64> = t
+        .iter()
+        .zip(p)
+        .filter(|(t, _)| **t > disrupt - 10.0 - 1e-9 && **t <= disrupt + 1e-9)
+        .map(|(_, p)| *p)
+        .collect();
+    (!window.is_empty()).then(|| window.iter().sum::<f64>() / window.len() as f64)
+}
+
+/// The residual-tension fraction of a run disrupted at `disrupt` (s; docs/MODEL.md §7, E5): p at
+/// the last sample over [`homeostatic_tension_before`]. `None` when the run ends at or before
+/// the disruption.
+pub fn residual_fraction(t: &[f64], p: &[f64], disrupt: f64) -> Option<f64> {
+    let end = *t.last()?;
+    if end <= disrupt {
+        return None;
+    }
+    Some(p.last()? / homeostatic_tension_before(t, p, disrupt)?)
+}
+
 /// CPU time (user + system, s) and peak resident memory (MB) of this process so far, from
 /// getrusage(2); `None` where it fails.
 pub fn process_usage() -> Option<(f64, f64)> {
@@ -100,6 +128,14 @@ pub fn measure(scene: Scene, scene_dir: &Path) -> Result<Run, StudyError> {
         _ => None,
     };
     let cells = scene.effects.contains_key("cells");
+    let disrupt = match scene.effects.get("cells") {
+        Some(table) => Some(
+            crate::effects::parse_params::<crate::effects::cells::CellsParams>(table)
+                .map_err(|e| StudyError::Invalid(format!("[effects.cells]: {e}")))?
+                .disrupt_time,
+        ),
+        None => None,
+    };
     let mut sim = Simulation::new(scene, &RveGeometry::from_network(&net))?;
     let mut curve = Vec::new();
     let (mut times, mut means) = (vec![sim.time()], vec![sim.stress()?.trace() / 3.0]);
@@ -130,6 +166,7 @@ pub fn measure(scene: Scene, scene_dir: &Path) -> Result<Run, StudyError> {
         e2_modulus: finite(small_strain_modulus(&curve)),
         plateau: finite(plateau),
         t90: finite(t90),
+        residual_fraction: finite(disrupt.and_then(|d| residual_fraction(&times, &means, d))),
         network_seconds,
         solve_seconds,
         cpu_seconds: usage.map(|u| u.0),
@@ -154,6 +191,28 @@ mod tests {
         // One coarse step: its secant.
         assert!((small_strain_modulus(&[(0.01, 0.05)]).unwrap() - 5.0).abs() < 1e-12);
         assert_eq!(small_strain_modulus(&[]), None);
+    }
+
+    #[test]
+    fn residual_fraction_of_a_trace_that_drops_after_the_disruption() {
+        // p = 2 Pa up to the disruption at 20 s (p_h is the mean over 10–20 s, 1 s samples), then
+        // 0.5 Pa: the fraction is 0.25; runs ending at or before t_d have none.
+        let t: Vec<f64> = (0..=40).map(f64::from).collect();
+        let p: Vec<f64> = t
+            .iter()
+            .map(|t| if *t <= 20.0 { 2.0 } else { 0.5 })
+            .collect();
+        assert_eq!(homeostatic_tension_before(&t, &p, 20.0), Some(2.0));
+        assert_eq!(residual_fraction(&t, &p, 20.0), Some(0.25));
+        assert_eq!(residual_fraction(&t[..21], &p[..21], 20.0), None);
+        assert_eq!(residual_fraction(&t, &p, f64::INFINITY), None);
+        // A rising trace before the disruption: the window's mean (11 samples, 10..=20).
+        let q: Vec<f64> = t
+            .iter()
+            .map(|t| if *t <= 20.0 { *t } else { 3.0 })
+            .collect();
+        assert_eq!(homeostatic_tension_before(&t, &q, 20.0), Some(15.0));
+        assert_eq!(residual_fraction(&t, &q, 20.0), Some(0.2));
     }
 
     #[test]

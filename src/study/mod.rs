@@ -22,7 +22,10 @@ use crate::scene::Scene;
 use crate::simulation::SimulationError;
 
 pub use knob::{Knob, NAMED};
-pub use measure::{homeostasis_readings, measure, small_strain_modulus, Run};
+pub use measure::{
+    homeostasis_readings, homeostatic_tension_before, measure, residual_fraction,
+    small_strain_modulus, Run,
+};
 
 /// What can go wrong in a study.
 #[derive(Debug, thiserror::Error)]
@@ -269,6 +272,9 @@ pub struct Point {
     pub plateau_error: Option<f64>,
     /// Relative error of t90.
     pub t90_error: Option<f64>,
+    /// |R̄ − R̄_ref| of the residual fraction R = p(end)/p_h of a disrupted run: absolute, since
+    /// R is already relative to p_h (and may be near 0).
+    pub residual_error: Option<f64>,
     /// Relative scatter of P over the seeds: √(Σ‖Pₛ − P̄‖²/(n − 1)) / ‖P̄‖ (NaN for one seed).
     pub p_scatter: f64,
     /// The same for the tangent.
@@ -283,6 +289,8 @@ pub struct Point {
     pub plateau: Option<Spread>,
     /// t90 (s).
     pub t90: Option<Spread>,
+    /// Residual fraction p(end)/p_h (1).
+    pub residual: Option<Spread>,
 }
 
 fn spread(xs: Option<Vec<f64>>) -> Option<Spread> {
@@ -338,6 +346,7 @@ pub fn summarise(
     let e2_ref = scalar_ref(&|r| r.e2_modulus);
     let plateau_ref = scalar_ref(&|r| r.plateau);
     let t90_ref = scalar_ref(&|r| r.t90);
+    let residual_ref = scalar_ref(&|r| r.residual_fraction);
     let rel = |a: Option<Spread>, b: Option<f64>| match (a, b) {
         (Some(a), Some(b)) => Some((a.mean - b).abs() / b.abs()),
         _ => None,
@@ -352,6 +361,7 @@ pub fn summarise(
             let e2 = spread(all(&rs, &|r| r.e2_modulus));
             let plateau = spread(all(&rs, &|r| r.plateau));
             let t90 = spread(all(&rs, &|r| r.t90));
+            let residual = spread(all(&rs, &|r| r.residual_fraction));
 
             Point {
                 value: plan.values[i].clone(),
@@ -371,6 +381,10 @@ pub fn summarise(
                 e2_error: rel(e2, e2_ref),
                 plateau_error: rel(plateau, plateau_ref),
                 t90_error: rel(t90, t90_ref),
+                residual_error: match (residual, residual_ref) {
+                    (Some(a), Some(b)) => Some((a.mean - b).abs()),
+                    _ => None,
+                },
                 p_scatter,
                 tangent_scatter,
                 p_driven: driven
@@ -382,6 +396,7 @@ pub fn summarise(
                 e2,
                 plateau,
                 t90,
+                residual,
             }
         })
         .collect())

@@ -22,7 +22,8 @@ pub const CSV_HEADER: &str =
     "value,reference,seeds,failed,wall_s,cpu_s,network_s,solve_s,peak_rss_mb,dofs,\
 newton_iterations,p_error,tangent_error,e2_error,plateau_error,t90_error,p_scatter,\
 tangent_scatter,p_driven_mean_Pa,p_driven_std_Pa,c_driven_mean_Pa,c_driven_std_Pa,e2_mean_Pa,\
-e2_std_Pa,plateau_mean_Pa,plateau_std_Pa,t90_mean_s,t90_std_s";
+e2_std_Pa,plateau_mean_Pa,plateau_std_Pa,t90_mean_s,t90_std_s,residual_error,residual_mean,\
+residual_std";
 
 /// Writes one row per value (units in the header; empty cells: not applicable or one seed).
 pub fn write_csv(path: &Path, points: &[Point]) -> Result<(), StudyError> {
@@ -37,7 +38,7 @@ pub fn write_csv(path: &Path, points: &[Point]) -> Result<(), StudyError> {
         };
         let _ = writeln!(
             s,
-            "{value},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{value},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             p.reference,
             p.seeds,
             p.failed,
@@ -60,6 +61,8 @@ pub fn write_csv(path: &Path, points: &[Point]) -> Result<(), StudyError> {
             sp(&p.e2),
             sp(&p.plateau),
             sp(&p.t90),
+            num(p.residual_error),
+            sp(&p.residual),
         );
     }
     std::fs::write(path, s).map_err(io(path))
@@ -91,6 +94,7 @@ pub fn markdown(knob: &str, points: &[Point], driven: Option<(usize, usize)>) ->
     let has = |f: &dyn Fn(&Point) -> bool| points.iter().any(f);
     let e2 = has(&|p| p.e2.is_some());
     let cells = has(&|p| p.plateau.is_some());
+    let residual = has(&|p| p.residual.is_some());
     let seeds = has(&|p| p.seeds > 1);
     let mem = has(&|p| p.peak_rss_mb.is_some());
     let failures = has(&|p| p.failed > 0);
@@ -116,6 +120,9 @@ pub fn markdown(knob: &str, points: &[Point], driven: Option<(usize, usize)>) ->
     if cells {
         head.extend(["plateau error".into(), "t90 error".into()]);
     }
+    if residual {
+        head.push("residual error (of p_h)".into());
+    }
     if seeds {
         head.extend(["P scatter".into(), "dP/dF scatter".into()]);
     }
@@ -127,6 +134,9 @@ pub fn markdown(knob: &str, points: &[Point], driven: Option<(usize, usize)>) ->
     }
     if cells {
         head.extend(["plateau (Pa)".into(), "t90 (s)".into()]);
+    }
+    if residual {
+        head.push("residual p(end)/p_h".into());
     }
     let mut s = format!("| {} |\n|{}\n", head.join(" | "), "---|".repeat(head.len()));
     for p in points {
@@ -154,6 +164,9 @@ pub fn markdown(knob: &str, points: &[Point], driven: Option<(usize, usize)>) ->
         if cells {
             row.extend([sig(p.plateau_error), sig(p.t90_error)]);
         }
+        if residual {
+            row.push(sig(p.residual_error));
+        }
         if seeds {
             row.extend([sig(Some(p.p_scatter)), sig(Some(p.tangent_scatter))]);
         }
@@ -166,6 +179,9 @@ pub fn markdown(knob: &str, points: &[Point], driven: Option<(usize, usize)>) ->
         if cells {
             row.extend([pm(&p.plateau), pm(&p.t90)]);
         }
+        if residual {
+            row.push(pm(&p.residual));
+        }
         let _ = writeln!(s, "| {} |", row.join(" | "));
     }
     s
@@ -176,12 +192,13 @@ pub fn markdown(knob: &str, points: &[Point], driven: Option<(usize, usize)>) ->
 /// value; the reference (error 0) has no place on it.
 pub fn plot(path: &Path, knob: &str, points: &[Point]) -> Result<(), StudyError> {
     type Read = fn(&Point) -> Option<f64>;
-    let quantities: [(&str, Read); 7] = [
+    let quantities: [(&str, Read); 8] = [
         ("P error", |p| Some(p.p_error)),
         ("dP/dF error", |p| Some(p.tangent_error)),
         ("E2 error", |p| p.e2_error),
         ("plateau error", |p| p.plateau_error),
         ("t90 error", |p| p.t90_error),
+        ("residual fraction error (of p_h)", |p| p.residual_error),
         ("P scatter (seeds)", |p| Some(p.p_scatter)),
         ("dP/dF scatter (seeds)", |p| Some(p.tangent_scatter)),
     ];

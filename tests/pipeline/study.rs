@@ -188,3 +188,45 @@ fn a_bad_value_names_the_key_before_anything_runs() {
         !out.join("runs").exists() || std::fs::read_dir(out.join("runs")).unwrap().count() == 0
     );
 }
+
+/// The residual fraction a study reads off a run whose cells are disrupted: without crosslinkers
+/// nothing holds the deformation once the adhesions have dissolved, so p(end)/p_h is 0 to the
+/// solver's tolerance (E5's first case), while p_h is the tension the cell had built.
+#[test]
+fn a_disrupted_run_without_crosslinkers_leaves_no_residual_fraction() {
+    let scene = Scene::from_toml_str(
+        r#"
+[rve]
+edge_length = 30.0
+seed = 1
+[effects.drag]
+viscosity = 6.9e-4
+[effects.cells]
+count = 1
+max_focal_adhesions = 12
+clusters_per_adhesion = 6
+binding_rate = 0.3
+stress_fiber_stiffness = 50.0
+contraction_speed = 0.2
+disrupt_time = 10.0
+[protocol]
+kind = "hold"
+duration = 25.0
+[solver]
+time_step = 1.0
+"#,
+        "disrupted.toml",
+    )
+    .unwrap();
+    let held = homeostat::study::measure(scene.clone(), Path::new(".")).unwrap();
+    let r = held
+        .residual_fraction
+        .expect("a run disrupted before its end has a residual fraction");
+    assert!(r.abs() < 1e-6, "p(end)/p_h = {r}");
+    // Not disrupted before the end: no fraction.
+    let mut never = scene;
+    never.protocol = homeostat::scene::Protocol::Hold { duration: 10.0 };
+    let run = homeostat::study::measure(never, Path::new(".")).unwrap();
+    assert_eq!(run.residual_fraction, None);
+    assert!(run.plateau.is_some_and(|p| p > 0.0), "{:?}", run.plateau);
+}
