@@ -28,6 +28,7 @@ use homeostat::model::RveGeometry;
 use homeostat::network::{self, GeneratorConfig};
 use homeostat::scene::{Protocol, Scene};
 use homeostat::simulation::Simulation;
+use homeostat::study::homeostatic_tension_before;
 use nalgebra::Matrix3;
 use plotters::prelude::*;
 
@@ -64,6 +65,11 @@ struct Args {
     /// Crosslinker formation rate k_on (1/s).
     #[arg(long, default_value_t = 1e-4)]
     binding_rate: f64,
+    /// Linkers form only from this time on (s; `effects.crosslinkers.binding_start`): with the
+    /// cells' plateau reached first, every linker forms in the homeostatic state, as over the
+    /// paper's hours at k_on = 1e-4 1/s.
+    #[arg(long, default_value_t = 0.0)]
+    linkers_from: f64,
     /// Crosslinker spot spacing (µm).
     #[arg(long, default_value_t = 0.8)]
     spot_spacing: f64,
@@ -113,6 +119,10 @@ fn scene(args: &Args, case: &str, seed: u64) -> Result<Scene> {
             x.insert("unbinding_rate".into(), toml::Value::Float(k));
             x.insert("binding_rate".into(), toml::Value::Float(args.binding_rate));
             x.insert("spot_spacing".into(), toml::Value::Float(args.spot_spacing));
+            x.insert(
+                "binding_start".into(),
+                toml::Value::Float(args.linkers_from),
+            );
         }
     }
     s.output.plots = false;
@@ -177,14 +187,7 @@ fn run(args: &Args, case: &str, seed: u64, traces: &mut String) -> Result<(Trace
         );
     }
     eprintln!();
-    let before: Vec<f64> = trace
-        .t
-        .iter()
-        .zip(&trace.p)
-        .filter(|(t, _)| **t > args.disrupt - 10.0 - 1e-9 && **t <= args.disrupt + 1e-9)
-        .map(|(_, p)| *p)
-        .collect();
-    let ph = before.iter().sum::<f64>() / before.len().max(1) as f64;
+    let ph = homeostatic_tension_before(&trace.t, &trace.p, args.disrupt).unwrap_or(f64::NAN);
     let mut row = format!("{},{case},{seed},{},{:.6e}", args.edge, net.nodes.len(), ph);
     for &r in &args.report {
         let _ = write!(row, ",{:.5}", at(&trace, args.disrupt + r) / ph);

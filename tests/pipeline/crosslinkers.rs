@@ -266,6 +266,28 @@ fn a_linker_forms_stress_free_and_covalent_linkers_never_break() {
     }
 }
 
+/// `binding_start`: no linker forms in the steps before it, linkers form in the step it falls in
+/// (over the part of the interval after it), and a start at 0 is the default to the bit.
+#[test]
+fn no_linker_forms_before_binding_start() {
+    let g = network();
+    let mut sim = Simulation::new(scene(&text("binding_start = 2.5", 0.0)), &g).unwrap();
+    sim.advance(2.0).unwrap();
+    assert_eq!(linkers(&sim).counters.formed, 0);
+    assert_eq!(linkers(&sim).counters.pairs_tested, 0);
+    sim.advance(2.0).unwrap();
+    assert!(
+        linkers(&sim).counters.formed > 0,
+        "none formed after the start"
+    );
+    let run = |extra: &str| {
+        let mut s = Simulation::new(scene(&text(extra, 0.02)), &g).unwrap();
+        s.advance(3.0).unwrap();
+        (bits(&s.solver.state), linkers(&s))
+    };
+    assert_eq!(run("binding_start = 0.0"), run(""));
+}
+
 #[test]
 fn crosslinkers_resume_bit_for_bit_and_do_not_depend_on_the_thread_count() {
     let g = network();
@@ -406,6 +428,7 @@ fn bad_crosslinker_parameters_are_refused_naming_the_key() {
         ("spot_spacing = 0.0", "spot_spacing"),
         ("min_length = 0.8\nmax_length = 0.5", "max_length"),
         ("unbinding_rate = -1.0", "unbinding_rate"),
+        ("binding_start = -1.0", "binding_start"),
         ("binding_rate = nan", "binding_rate"),
         ("poisson_ratio = 0.7", "poisson_ratio"),
         ("stiff = 1.0", "stiff"),

@@ -126,6 +126,13 @@ pub const SPEC: EffectSpec = EffectSpec {
             start: 0.0,
             description: "Pin-jointed truss linkers instead of rigidly joined beams",
         },
+        ParameterSpec {
+            key: "binding_start",
+            kind: ValueKind::Real,
+            unit: Some("s"),
+            start: 0.0,
+            description: "Linkers form only from this time on (k_on = 0 before; the E5 protocol lets them form in the homeostatic state)",
+        },
     ],
     requires: &[],
     build,
@@ -161,6 +168,9 @@ pub struct CrosslinkersParams {
     pub youngs_modulus: Option<f64>,
     /// Linker Poisson ratio, used when `diameter` or `youngs_modulus` is given.
     pub poisson_ratio: f64,
+    /// No linker forms before this time (s): k_on = 0 until then, the protocol of E5 in which
+    /// linkers form in the homeostatic state rather than while the cells first contract.
+    pub binding_start: f64,
 }
 
 impl Default for CrosslinkersParams {
@@ -177,6 +187,7 @@ impl Default for CrosslinkersParams {
             diameter: None,
             youngs_modulus: None,
             poisson_ratio: 0.3,
+            binding_start: 0.0,
         }
     }
 }
@@ -217,6 +228,7 @@ fn build(table: &toml::Table) -> Result<Box<dyn Effect>, ParamError> {
     }
     non_negative("binding_rate", p.binding_rate, "1/s")?;
     non_negative("unbinding_rate", p.unbinding_rate, "1/s")?;
+    non_negative("binding_start", p.binding_start, "s")?;
     positive("bond_length", p.bond_length, "µm")?;
     positive("thermal_energy", p.thermal_energy, "pN·µm")?;
     if let Some(d) = p.diameter {
@@ -326,8 +338,15 @@ impl Crosslinkers {
         let existing = own.linkers.len();
         let mut changed = false;
         let mut formed = 0;
-        // 1. Formation.
-        let p_on = -(-p.binding_rate * dt).exp_m1();
+        // 1. Formation, over the part of the interval from `binding_start` on (the whole
+        // interval once it has passed: the same arithmetic as without a start time).
+        let t0 = state.time - dt;
+        let binding_dt = if t0 >= p.binding_start {
+            dt
+        } else {
+            (state.time - p.binding_start).max(0.0)
+        };
+        let p_on = -(-p.binding_rate * binding_dt).exp_m1();
         if p_on > 0.0 {
             let set = binding_spots::spots(ctx.model, state, &self.spans, p.spot_spacing);
             let pairs =
