@@ -223,13 +223,17 @@ fn at(trace: &Trace, t: f64) -> f64 {
 /// A case's curve: (time in s, mean, min, max of p/p_h over the seeds).
 type Curve = Vec<(f64, f64, f64, f64)>;
 
-fn plot(curves: &[(String, Curve)], path: &std::path::Path) -> Result<()> {
+/// Two panels: the whole run (top), and the residual after the adhesions have dissolved, from
+/// `after` (s) on, with its own vertical range (bottom): at a few % of p_h it would be a flat
+/// line at 0 on the top panel's scale.
+fn plot(curves: &[(String, Curve)], after: f64, path: &std::path::Path) -> Result<()> {
     anyhow::ensure!(
         homeostat::plot_font::register_sans_serif(),
         "the plot font could not be registered"
     );
-    let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
+    let root = BitMapBackend::new(path, (900, 1000)).into_drawing_area();
     root.fill(&WHITE)?;
+    let (top, bottom) = root.split_vertically(500);
     let tmax = curves
         .iter()
         .flat_map(|(_, c)| c.last().map(|p| p.0))
@@ -238,42 +242,71 @@ fn plot(curves: &[(String, Curve)], path: &std::path::Path) -> Result<()> {
         .iter()
         .flat_map(|(_, c)| c.iter().map(|p| p.3))
         .fold(1.0, f64::max);
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "Residual matrix tension after disrupting the cells (E5)",
-            ("sans-serif", 22),
-        )
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(65)
-        .build_cartesian_2d(0.0..tmax, -0.05..ymax * 1.05)?;
-    chart
-        .configure_mesh()
-        .x_desc("time t (s)")
-        .y_desc("p / p_h (mean, min–max over seeds)")
-        .draw()?;
-    for (k, (label, c)) in curves.iter().enumerate() {
-        let colour = Palette99::pick(k).to_rgba();
-        let mut band: Vec<(f64, f64)> = c.iter().map(|p| (p.0, p.3)).collect();
-        band.extend(c.iter().rev().map(|p| (p.0, p.2)));
-        chart.draw_series(std::iter::once(Polygon::new(
-            band,
-            colour.mix(0.2).filled(),
-        )))?;
+    let late = |p: &&(f64, f64, f64, f64)| p.0 >= after;
+    let lo = curves
+        .iter()
+        .flat_map(|(_, c)| c.iter().filter(late).map(|p| p.2))
+        .fold(0.0, f64::min);
+    let hi = curves
+        .iter()
+        .flat_map(|(_, c)| c.iter().filter(late).map(|p| p.3))
+        .fold(0.0, f64::max);
+    let pad = 0.1 * (hi - lo).max(1e-3);
+    let panels = [
+        (
+            &top,
+            "Residual matrix tension after disrupting the cells (E5)".to_string(),
+            0.0..tmax,
+            -0.05..ymax * 1.05,
+        ),
+        (
+            &bottom,
+            format!("The residual, from t = {after:.0} s on"),
+            after..tmax.max(after + 1.0),
+            (lo - pad)..(hi + pad),
+        ),
+    ];
+    for (area, caption, xr, yr) in panels {
+        let mut chart = ChartBuilder::on(area)
+            .caption(caption, ("sans-serif", 22))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(65)
+            .build_cartesian_2d(xr.clone(), yr)?;
         chart
-            .draw_series(LineSeries::new(
-                c.iter().map(|p| (p.0, p.1)),
-                colour.stroke_width(2),
-            ))?
-            .label(label.clone())
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+            .configure_mesh()
+            .x_desc("time t (s)")
+            .y_desc("p / p_h (mean, min–max over seeds)")
+            .draw()?;
+        for (k, (label, c)) in curves.iter().enumerate() {
+            let colour = Palette99::pick(k).to_rgba();
+            let shown: Vec<_> = c
+                .iter()
+                .filter(|p| p.0 >= xr.start && p.0 <= xr.end)
+                .collect();
+            let mut band: Vec<(f64, f64)> = shown.iter().map(|p| (p.0, p.3)).collect();
+            band.extend(shown.iter().rev().map(|p| (p.0, p.2)));
+            chart.draw_series(std::iter::once(Polygon::new(
+                band,
+                colour.mix(0.2).filled(),
+            )))?;
+            chart
+                .draw_series(LineSeries::new(
+                    shown.iter().map(|p| (p.0, p.1)),
+                    colour.stroke_width(2),
+                ))?
+                .label(label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()?;
     root.present()?;
     Ok(())
 }
@@ -359,7 +392,11 @@ fn main() -> Result<()> {
         }
     }
     if !curves.is_empty() {
-        plot(&curves, &args.out.join("residual_tension.png"))?;
+        plot(
+            &curves,
+            args.disrupt + args.settle,
+            &args.out.join("residual_tension.png"),
+        )?;
     }
     println!("{header}");
     for r in &rows {
