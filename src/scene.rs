@@ -236,6 +236,11 @@ pub struct SolverConfig {
     pub increment_tolerance: f64,
     /// Newton iterations per step before the step is cut. Default 25.
     pub max_iterations: usize,
+    /// Smallest cut of an internal step, as a fraction of it (dimensionless, in (0, 1]): a
+    /// failed step is halved until it would be smaller, then the step fails (the FMU returns
+    /// fmi2Discard at the last converged time). Default 1e-6; 1 fails at the first failure
+    /// without cutting, leaving the cut to a host that prefers to do it.
+    pub min_step_fraction: f64,
     /// Linear solver: `"ldlt_gmres"` (default) or `"lu"`.
     pub linear_solver: LinearSolverKind,
     /// GMRES of `ldlt_gmres`: target relative residual ‖K·x − b‖/‖b‖ of each linear solve
@@ -259,6 +264,7 @@ impl Default for SolverConfig {
             residual_tolerance: 1e-8,
             increment_tolerance: 1e-10,
             max_iterations: 25,
+            min_step_fraction: crate::newton::NewtonConfig::default().min_step_fraction,
             linear_solver: LinearSolverKind::LdltGmres,
             krylov_tolerance: crate::linear_solver::KrylovConfig::default().tolerance,
             factorization_reuse: 0.0,
@@ -1235,6 +1241,15 @@ impl Scene {
             s.max_iterations as u64,
             "Newton iterations per step",
         )?;
+        if !(s.min_step_fraction > 0.0 && s.min_step_fraction <= 1.0) {
+            return Err(Problem::at(
+                vec![key("solver"), key("min_step_fraction")],
+                format!(
+                    "must lie in (0, 1] (the smallest cut step over the internal step; 1: no cut), got {}",
+                    s.min_step_fraction
+                ),
+            ));
+        }
         positive(&["solver", "mixed", "stress_abs"], s.mixed.stress_abs, "Pa")?;
         positive(
             &["solver", "mixed", "stress_rel"],

@@ -304,6 +304,7 @@ pub fn newton_config(scene: &Scene) -> NewtonConfig {
         residual_abs: s.residual_tolerance,
         increment_abs: s.increment_tolerance,
         max_iterations: s.max_iterations,
+        min_step_fraction: s.min_step_fraction,
         log_iterations: false,
         ..base
     }

@@ -400,6 +400,14 @@ fn out_of_range_values() {
             "between 0 and 1",
         );
     }
+    for bad in ["0.0", "1.5", "-1e-6", "nan"] {
+        assert_error(
+            &format!("[solver]\nmin_step_fraction = {bad}\n"),
+            2,
+            "solver.min_step_fraction",
+            "must lie in (0, 1]",
+        );
+    }
     for bad in ["-1.0", "nan", "inf"] {
         assert_error(
             &format!("[solver]\nfactorization_reuse = {bad}\n"),
