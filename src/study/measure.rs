@@ -128,14 +128,15 @@ pub fn measure(scene: Scene, scene_dir: &Path) -> Result<Run, StudyError> {
         _ => None,
     };
     let cells = scene.effects.contains_key("cells");
-    let disrupt = match scene.effects.get("cells") {
-        Some(table) => Some(
+    let disrupt = scene
+        .effects
+        .get("cells")
+        .map(|table| {
             crate::effects::parse_params::<crate::effects::cells::CellsParams>(table)
-                .map_err(|e| StudyError::Invalid(format!("[effects.cells]: {e}")))?
-                .disrupt_time,
-        ),
-        None => None,
-    };
+                .map(|p| p.disrupt_time)
+                .map_err(|e| StudyError::Invalid(format!("[effects.cells]: {e}")))
+        })
+        .transpose()?;
     let mut sim = Simulation::new(scene, &RveGeometry::from_network(&net))?;
     let mut curve = Vec::new();
     let (mut times, mut means) = (vec![sim.time()], vec![sim.stress()?.trace() / 3.0]);

@@ -546,29 +546,28 @@ def test_an_incomplete_step_is_discarded_at_the_last_converged_time(model_descri
     f = np.eye(3)
     f[2, 2] = 1.02
     text = "[effects.drag]\nviscosity = 6.9e-4\n[solver]\nmax_iterations = 6\n"
-    runs = {}
     for name, extra in [("no_cuts", "min_step_fraction = 1.0\n"), ("default", "")]:
         scene = tmp_path / f"{name}.toml"
         scene.write_text(text + extra)
         fmu = slave(model_description, unzipdir, vr, name, model="rve", scene=str(scene), internal_time_step=0.5)
         fmu.setReal(fv, list(f.ravel()))
+        status = 0  # fmi2OK
         try:
             fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1.0)
-            runs[name] = ("ok", None)
         except FMICallException as e:
-            runs[name] = ("raised", e.status)
+            status = e.status
         last = fmu.getRealStatus(2)  # fmi2LastSuccessfulTime
         p = fmu.getReal(pv)
         assert all(np.isfinite(p)), (name, p)
         if name == "no_cuts":
-            assert runs[name] == ("raised", 2), runs  # fmi2Discard
+            assert status == 2, status  # fmi2Discard
             assert last == 0.0
             # the host's own cut: back to F = I from the last successful time converges at once
             fmu.setReal(fv, list(np.eye(3).ravel()))
             fmu.doStep(currentCommunicationPoint=last, communicationStepSize=0.5)
             assert fmu.getRealStatus(2) == 0.5
         else:
-            assert runs[name] == ("ok", None), runs
+            assert status == 0, status
             assert last == 1.0 and fmu.getInteger(vrs(vr, ["step_cuts"]))[0] > 0
         fmu.terminate()
         fmu.freeInstance()
