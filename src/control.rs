@@ -165,6 +165,7 @@ impl RveSolver {
         let mut state = start.clone();
         let saved_steps = self.newton.config.initial_steps;
         self.newton.config.initial_steps = pieces.max(1);
+        self.rve.path_pieces = pieces.max(1);
         let result = self.newton.solve_path(&mut self.rve, &mut state, 0.0, 1.0);
         self.rve.warm_start = None;
         self.newton.config.initial_steps = saved_steps;

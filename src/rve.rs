@@ -71,6 +71,27 @@ pub struct WorkspaceCounters {
     pub search_builds: u64,
     /// Updates of the spatial search (one per solver step).
     pub search_updates: u64,
+    /// Wall time in building and updating the spatial search (s).
+    pub search_seconds: f64,
+}
+
+/// Wall time one effect's hooks took (s), summed over the solver steps since the RVE was built
+/// (workspace counters: not part of the state, not restored).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EffectSeconds {
+    /// [`Effect::begin_step`]: the kinetics and events, and freezing the step's data (s).
+    pub begin_step: f64,
+    /// [`Effect::assemble`] in the Newton iterations: forces and tangents (s).
+    pub assemble: f64,
+    /// [`Effect::end_step`] (s).
+    pub end_step: f64,
+}
+
+impl EffectSeconds {
+    /// The three together (s).
+    pub fn total(&self) -> f64 {
+        self.begin_step + self.assemble + self.end_step
+    }
 }
 
 /// The periodic RVE as a nonlinear problem: path parameter λ ∈ [0, 1] runs the deformation
@@ -92,6 +113,9 @@ pub struct Rve {
     pub(crate) f_start: Matrix3<f64>,
     pub(crate) f_end: Matrix3<f64>,
     pub(crate) duration: f64,
+    /// Planned pieces of the current path (its protocol steps; 1 but for multi-step loading):
+    /// their boundaries open the effects' event intervals, the cuts Newton adds do not.
+    pub(crate) path_pieces: usize,
     pub(crate) step: StepWork,
     /// A first iterate for the next single-step solve (mixed control re-solving the same time
     /// step with an updated F): used once, instead of the affine predictor from the step start.
@@ -99,6 +123,8 @@ pub struct Rve {
     /// When set, every converged step carries the tangent chain on (see [`Rve::begin_chain`]).
     pub(crate) chain: Option<PathChain>,
     counters: WorkspaceCounters,
+    /// Per effect, in effect order.
+    effect_seconds: Vec<EffectSeconds>,
 }
 
 impl Rve {
@@ -150,11 +176,14 @@ impl Rve {
             f_start: Matrix3::identity(),
             f_end: Matrix3::identity(),
             duration: 0.0,
+            path_pieces: 1,
             step: StepWork::default(),
             warm_start: None,
             chain: None,
             counters: WorkspaceCounters::default(),
+            effect_seconds: Vec::new(),
         };
+        rve.effect_seconds = vec![EffectSeconds::default(); rve.effects.len()];
         let reference = rve.reference_state();
         rve.sync_pattern(&reference)
             .map_err(|e| RveError::Invalid(e.0))?;
@@ -203,6 +232,16 @@ impl Rve {
     /// Work counters of the workspace (pattern rebuilds, search builds).
     pub fn workspace_counters(&self) -> WorkspaceCounters {
         self.counters
+    }
+
+    /// Wall time each effect's hooks took since the RVE was built, by effect name (the cost of
+    /// the effects a scene enabled, against the mechanics' assembly and solves in the counters).
+    pub fn effect_seconds(&self) -> Vec<(&'static str, EffectSeconds)> {
+        self.effects
+            .iter()
+            .map(|e| e.name())
+            .zip(self.effect_seconds.iter().copied())
+            .collect()
     }
 
     /// Whether the RVE is quasi-static (no dissipative effect): then steps take no time and
@@ -333,6 +372,7 @@ impl Rve {
         let Some(req) = self.search_request else {
             return;
         };
+        let started = Instant::now();
         let n = self.model.elements.len();
         let mut centres = Vec::with_capacity(n);
         let mut radii = Vec::with_capacity(n);
@@ -356,6 +396,7 @@ impl Rve {
         es.max_radius = max_radius;
         self.counters.search_builds = es.search.builds();
         self.counters.search_updates = es.search.updates();
+        self.counters.search_seconds += started.elapsed().as_secs_f64();
     }
 
     /// Sets the path of the next solve: F from `f_start` to `f_end` over `duration` seconds
@@ -386,6 +427,13 @@ impl Rve {
             c.path_start_df = c.chain.df;
         }
         Ok(())
+    }
+
+    /// Whether λ is a boundary of the path's planned pieces (to round-off of Newton's λ sums).
+    fn on_protocol_grid(&self, lambda: f64) -> bool {
+        let n = self.path_pieces.max(1) as f64;
+        let x = lambda * n;
+        (x - x.round()).abs() <= 1e-9 * n
     }
 
     /// Starts a tangent chain at the current converged state: from here on every converged
@@ -609,6 +657,7 @@ impl NonlinearProblem for Rve {
             f0: state.f,
             f1,
             solving: true,
+            opens_interval: self.on_protocol_grid(lambda0),
         };
         self.step.effect_error = None;
         self.step.lambda = lambda1;
@@ -618,6 +667,7 @@ impl NonlinearProblem for Rve {
         self.update_search(state);
         let mut effects = std::mem::take(&mut self.effects);
         for (slot, e) in effects.iter_mut().enumerate() {
+            let started = Instant::now();
             if let Err(err) =
                 e.begin_step(&self.ctx_with(slot, e.search_request().is_some()), state)
             {
@@ -627,6 +677,7 @@ impl NonlinearProblem for Rve {
                     err.0
                 )));
             }
+            self.effect_seconds[slot].begin_step += started.elapsed().as_secs_f64();
         }
         self.effects = effects;
         if let Err(e) = self.sync_pattern(state) {
@@ -693,14 +744,16 @@ impl NonlinearProblem for Rve {
         let mut effects = std::mem::take(&mut self.effects);
         let mut result = Ok(());
         for (slot, e) in effects.iter_mut().enumerate() {
-            if let Err(err) = e.end_step(&self.ctx_with(slot, e.search_request().is_some()), state)
-            {
+            let started = Instant::now();
+            let outcome = e.end_step(&self.ctx_with(slot, e.search_request().is_some()), state);
+            self.effect_seconds[slot].end_step += started.elapsed().as_secs_f64();
+            if let Err(err) = outcome {
                 result = Err(ProblemError(format!("{}: {}", e.name(), err.0)));
                 break;
             }
         }
         self.effects = effects;
-        if result.is_ok() {
+        if result.is_ok() && self.on_protocol_grid(self.step.lambda) {
             state.converged_steps += 1;
         }
         result
@@ -720,7 +773,9 @@ impl NonlinearProblem for Rve {
         {
             let mut sink = Assembly::new(&self.pattern, residual, tangent.as_deref_mut());
             for slot in 0..self.effects.len() {
+                let started = Instant::now();
                 self.effects[slot].assemble(&self.ctx(slot), state, &mut sink)?;
+                self.effect_seconds[slot].assemble += started.elapsed().as_secs_f64();
             }
             energy += sink.energy();
         }

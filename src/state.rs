@@ -121,8 +121,10 @@ pub struct RveState {
     pub time: f64,
     /// Internal time steps of the pipeline completed (the protocol's clock: t = step·Δt).
     pub step: u64,
-    /// Converged solver steps since the start, cut pieces included: the clock the effects'
-    /// random streams are keyed by (a re-solve from a restored state redraws the same numbers).
+    /// Event intervals completed since the start: converged solver steps that ended on the
+    /// protocol's grid (the pieces of a step Newton cut count once). The clock the effects'
+    /// random streams are keyed by: a re-solve from a restored state redraws the same numbers,
+    /// and a cut step draws those of the uncut one.
     pub converged_steps: u64,
     /// Seed of the run's random streams.
     pub seed: u64,

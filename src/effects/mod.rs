@@ -27,7 +27,8 @@
 //! The hooks, in the order the pipeline calls them in one solver step:
 //! 1. [`Effect::begin_step`] with the converged state at the start of the step (before the
 //!    predictor): apply what happened since the last step (events decided from that converged
-//!    state), freeze what the step's residual needs; then [`Effect::couplings`];
+//!    state) — only when the step opens an event interval ([`StepInfo::opens_interval`]) —,
+//!    freeze what the step's residual needs; then [`Effect::couplings`];
 //! 2. [`Effect::assemble`] at every Newton iterate: forces into the residual and their
 //!    consistent tangent;
 //! 3. [`Effect::add_f_coupling`] when the macroscopic tangent is formed: ∂r/∂F at fixed
@@ -100,8 +101,8 @@ pub type Effects = Vec<Box<dyn Effect>>;
 /// The step a hook is called in.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepInfo {
-    /// The converged-step clock of the step being solved (the state's `converged_steps` + 1):
-    /// the step key of random streams.
+    /// The event-interval clock of the step being solved (the state's `converged_steps` + 1):
+    /// the step key of random streams. The pieces of a step the solver cut share it.
     pub index: u64,
     /// Time at the start and end of the step (s).
     pub t0: f64,
@@ -117,6 +118,12 @@ pub struct StepInfo {
     /// after convergence, which a host may or may not ask for). Effects count work only then, so
     /// that their counters do not depend on whether anyone asked for dP/dF.
     pub solving: bool,
+    /// Whether this solver step opens an event interval: it starts a step of the protocol's time
+    /// grid (a solve path, or one of its planned pieces), where effects apply their kinetics and
+    /// stochastic events over the time since the last interval opened. False for the later
+    /// pieces of a step Newton cut: how hard a step was to solve must not change its events
+    /// (their random draws, their interval), or the step's result would jump with the cuts.
+    pub opens_interval: bool,
 }
 
 impl Default for StepInfo {
@@ -129,6 +136,7 @@ impl Default for StepInfo {
             f0: Matrix3::identity(),
             f1: Matrix3::identity(),
             solving: false,
+            opens_interval: true,
         }
     }
 }
@@ -268,10 +276,11 @@ pub trait Effect: Send + Sync + std::fmt::Debug {
     /// pattern is rebuilt only when a coupling is missing from it.
     fn couplings(&self, _ctx: &Ctx, _state: &RveState, _out: &mut Vec<Vec<usize>>) {}
 
-    /// Start of a solver step from the converged `state` (before the predictor): apply what
-    /// happened since the effect's last step — stochastic events decided from this converged
-    /// state, rest-length updates — to its own [`EffectState`] (and nothing else), then freeze
-    /// what the step's residual needs in the workspace.
+    /// Start of a solver step from the converged `state` (before the predictor): if the step
+    /// opens an event interval ([`StepInfo::opens_interval`]), apply what happened since the
+    /// last one — stochastic events decided from this converged state, rest-length updates — to
+    /// its own [`EffectState`] (and nothing else); then freeze what the step's residual needs in
+    /// the workspace (at every step, cut pieces included).
     fn begin_step(&mut self, _ctx: &Ctx, _state: &mut RveState) -> Result<(), ProblemError> {
         Ok(())
     }

@@ -446,13 +446,15 @@ impl Effect for Tether {
         let time = state.time;
         let s = ctx.own_mut::<TetherState>(state)?;
         s.nearby = nearby;
-        let elapsed = time - s.clock;
-        s.clock = time;
-        let mut rng = ctx.stream("tether", 0, 0);
-        let rate = if s.bound[0] { off } else { on };
-        if random::event(&mut rng, rate, elapsed) {
-            s.bound[0] = !s.bound[0];
-            s.events += 1;
+        if ctx.step.opens_interval {
+            let elapsed = time - s.clock;
+            s.clock = time;
+            let mut rng = ctx.stream("tether", 0, 0);
+            let rate = if s.bound[0] { off } else { on };
+            if random::event(&mut rng, rate, elapsed) {
+                s.bound[0] = !s.bound[0];
+                s.events += 1;
+            }
         }
         self.dt = ctx.step.dt;
         let xr = ctx.model.reference_positions[self.particle];

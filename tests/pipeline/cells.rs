@@ -387,6 +387,62 @@ fn the_tangent_of_a_step_carries_the_rest_lengths_of_stress_fibers_formed_inside
     );
 }
 
+/// Found through the FE² strip with cells (docs/FE2.md): where Newton cut an internal step, the
+/// cells' kinetics ran again at the start of every piece (over shorter intervals, with the draws
+/// of later steps), so a point's P jumped by ~50 % between nearby F and the macroscopic Newton
+/// stalled. The kinetics run on the protocol's time grid: a step solved in pieces that Newton
+/// chose draws exactly the events of the step solved whole, then and in the next step; only the
+/// drag's time discretisation (backward Euler over the pieces) differs.
+#[test]
+fn a_step_solved_in_pieces_draws_the_events_of_the_step_solved_whole() {
+    use homeostat::newton::NewtonSolver;
+    let g = network();
+    let run = |pieces: usize| {
+        let mut sim = Simulation::new(scene(CELLS), &g).unwrap();
+        sim.advance(2.0).unwrap();
+        assert!(!cells(&sim).adhesions.is_empty());
+        let mut config = sim.solver.newton_config().clone();
+        for (k, n) in [pieces, 1].into_iter().enumerate() {
+            // Newton's own pieces (as after cuts): not the path's planned steps.
+            config.initial_steps = n;
+            let mut newton = NewtonSolver::new(config.clone());
+            let state = &mut sim.solver.state;
+            sim.solver
+                .rve
+                .set_path(state.f, Matrix3::identity(), 1.0)
+                .unwrap();
+            let report = newton
+                .solve_path(&mut sim.solver.rve, state, 0.0, 1.0)
+                .unwrap();
+            assert_eq!(report.steps, if k == 0 { pieces } else { 1 });
+        }
+        assert_eq!(sim.solver.state.time, 4.0);
+        let c = cells(&sim);
+        let events: Vec<_> = c
+            .adhesions
+            .iter()
+            .map(|fa| {
+                let bound: Vec<u8> = fa.clusters.iter().map(|c| c.bound).collect();
+                (fa.cell, fa.element, fa.spot, fa.shift, bound)
+            })
+            .collect();
+        (
+            events,
+            c.counters,
+            sim.solver.state.converged_steps,
+            sim.stress().unwrap(),
+        )
+    };
+    let whole = run(1);
+    let cut = run(3);
+    assert_eq!(cut.0, whole.0, "adhesions and bound integrins");
+    assert_eq!(cut.1, whole.1, "event counters");
+    assert_eq!(cut.2, whole.2, "event intervals");
+    let diff = (cut.3 - whole.3).amax() / whole.3.amax();
+    eprintln!("P: {:.3e} relative difference between 3 pieces and 1", diff);
+    assert!(whole.3.amax() > 0.0 && diff < 1e-2, "{diff:.3e}");
+}
+
 #[test]
 fn disrupting_actomyosin_lets_every_adhesion_dissolve() {
     let g = network();

@@ -47,6 +47,11 @@ fn a_scene_without_an_effect_calls_none_of_its_code_and_holds_none_of_its_state(
         0,
         "no spatial search"
     );
+    assert!(
+        off.solver.rve.effect_seconds().is_empty(),
+        "no effect timed"
+    );
+    assert_eq!(off.solver.rve.workspace_counters().search_seconds, 0.0);
 
     // The same scene with each effect enabled does call it (the counters can fail the test above).
     for (table, calls) in [
@@ -63,6 +68,15 @@ fn a_scene_without_an_effect_calls_none_of_its_code_and_holds_none_of_its_state(
         on.advance(2.0).unwrap();
         assert!(calls() > before, "{table}");
         assert_eq!(on.solver.state.effects.len(), 1);
+        // Its time is accounted under its own name: begin_step at every step, forces at every
+        // Newton iterate.
+        let seconds = on.solver.rve.effect_seconds();
+        assert_eq!(seconds.len(), 1);
+        assert_eq!(seconds[0].0, on.solver.rve.effect_names()[0]);
+        assert!(
+            seconds[0].1.begin_step > 0.0 && seconds[0].1.assemble > 0.0,
+            "{table}: {seconds:?}"
+        );
     }
     let scene = Scene::from_toml_str(
         &format!("[effects.drag]\nviscosity = 6.9e-4\n{PROTOCOL}"),

@@ -406,9 +406,36 @@ fn run_in(args: &Args, scene: &Scene, dir: &Path) -> anyhow::Result<Outcome> {
         c.steps, sim.time(), start.elapsed().as_secs_f64(), c.newton_iterations, c.mixed_iterations, c.step_cuts,
         c.assembly_seconds, c.factor_seconds, c.solve_seconds
     );
+    let effects = effect_cost_line(&sim);
+    if !effects.is_empty() {
+        eprintln!("  of which effects: {effects}");
+    }
     Ok(match failure {
         Some(e) => Outcome::Failed(e.into(), sim.time()),
         None if interrupted.load(Ordering::SeqCst) => Outcome::Interrupted(sim.time()),
         None => Outcome::Completed,
     })
+}
+
+/// The effects' share of the run's time, one clause per effect: begin_step (kinetics, events,
+/// freezing the step), assembly in the Newton iterations, and the spatial search they share.
+fn effect_cost_line(sim: &Simulation) -> String {
+    let rve = &sim.solver.rve;
+    let mut parts: Vec<String> = rve
+        .effect_seconds()
+        .iter()
+        .map(|(name, t)| {
+            format!(
+                "{name} {:.2} s (begin_step {:.2} s, assembly {:.2} s)",
+                t.total(),
+                t.begin_step,
+                t.assemble
+            )
+        })
+        .collect();
+    let search = rve.workspace_counters().search_seconds;
+    if search > 0.0 {
+        parts.push(format!("spatial search {search:.2} s"));
+    }
+    parts.join("; ")
 }

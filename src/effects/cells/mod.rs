@@ -623,7 +623,7 @@ impl Effect for Cells {
         count();
         let clock = ctx.own::<CellsState>(state)?.clock;
         self.formed.clear();
-        if state.time > clock {
+        if state.time > clock && ctx.step.opens_interval {
             let formed = self.kinetics_step(ctx, state, clock, state.time)?;
             let s = ctx.own::<CellsState>(state)?;
             for (adhesion, fa) in s.adhesions.iter().enumerate() {

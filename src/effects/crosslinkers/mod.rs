@@ -465,7 +465,7 @@ impl Effect for Crosslinkers {
         count();
         let clock = ctx.own::<CrosslinkersState>(state)?.clock;
         self.formed.clear();
-        if state.time > clock {
+        if state.time > clock && ctx.step.opens_interval {
             let formed = self.kinetics(ctx, state, state.time - clock)?;
             let s = ctx.own::<CrosslinkersState>(state)?;
             let element = self.element(ctx);
