@@ -149,6 +149,44 @@ def test_a_material_point_failure_cuts_the_step_and_the_run_completes(fmu_path):
     assert np.abs(cut["u"] - uniform["u"]).max() <= 1e-9 * np.abs(uniform["u"]).max()
 
 
+def test_a_discarding_rve_point_cuts_the_step_and_keeps_its_state(fmu_path, model_description, unzipdir, vr,
+                                                                    tmp_path):
+    """fmi2Discard from an RVE point: with `solver.min_step_fraction = 1` and 6 Newton iterations
+    the point's RVE cannot finish a 2 % stretch in one step and returns fmi2Discard (it does not
+    cut its own internal steps). The FE² run cuts the macroscopic step and completes; the point,
+    restored after the discard, ends bit for bit where one FMU instance driven directly through the
+    accepted steps (same F, same times, never failing) ends: the discarded attempt left no trace."""
+    scene = tmp_path / "no_cuts.toml"
+    scene.write_text("[effects.drag]\nviscosity = 6.9e-4\n[solver]\nmax_iterations = 6\nmin_step_fraction = 1.0\n")
+    params = {**RVE_PARAMS, "scene": str(scene), "internal_time_step": 0.5}
+    F_final = np.diag([1.0, 1.0, 1.02])
+    problem = one_point_element(F_final, [0.0, 1.0])
+    pts = SerialPoints(fmu_path, 1, params)
+    seen = []
+    result = fe.run(problem, fe.FmuModel(problem, pts), fe.Settings(dt=1.0, print_iterations=False),
+                    log=lambda m: None,
+                    on_step=lambda step, t, u, rec, m: seen.append((t, m.last_P[0].copy())) if rec else None)
+    stats = pts.stats()[0]
+    pts.close()
+    assert result["cuts"] >= 1 and stats["failures"] >= 1
+    reason = result["cut_reasons"][0]["reason"]
+    assert "fmi2DoStep discard" in reason and "incomplete" in reason and "last successful time" in reason, reason
+    assert seen[-1][0] == 1.0 and len(seen) >= 2
+
+    direct = _direct_slave(model_description, unzipdir, vr, params)
+    fv, pv = [vr[n] for n in F_NAMES], [vr[n] for n in P_NAMES]
+    t0 = 0.0
+    for t, P in seen:
+        direct.setReal(fv, list((np.eye(3) + t * (F_final - np.eye(3))).ravel()))
+        direct.doStep(currentCommunicationPoint=t0, communicationStepSize=t - t0)
+        t0 = t
+    P_direct = np.reshape(direct.getReal(pv), (3, 3))
+    direct.terminate()
+    direct.freeInstance()
+    assert np.abs(P_direct).max() > 0
+    assert np.array_equal(seen[-1][1].view(np.uint64), P_direct.view(np.uint64)), (seen[-1][1], P_direct)
+
+
 def test_the_scene_hook_reaches_the_fmu(fmu_path):
     """The tissue demo's --scene option is the FMU's `scene` parameter: an unknown name fails at
     instantiation with the FMU's message listing the presets."""

@@ -130,6 +130,9 @@ class FmuPoints:
             s = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
                           modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
             s.instantiate(callbacks=cb)
+            # errors are always logged; a discard's reason (the RVE's Newton giving up) only in
+            # its category, which a host that cuts steps wants to report
+            s.setDebugLogging(True, ["logStatusDiscard"])
             self._set_parameters(s, params)
             s.setupExperiment(startTime=0.0)
             s.enterInitializationMode()
