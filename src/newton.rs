@@ -86,9 +86,10 @@ pub struct NewtonConfig {
     pub max_iterations: usize,
     /// Backtracking line search on ‖r‖ (halving, at most `max_line_search` times), used when
     /// the full Newton step fails to evaluate, is not finite, or multiplies ‖r‖ by more than
-    /// `line_search_growth`. A plain decrease test on ‖r‖ is not used: ‖r‖ mixes forces and
-    /// moments, and the full step of a beam under large end moments raises it ~10³-fold on the
-    /// way to quadratic convergence (the roll-up problem), where halving would crawl.
+    /// `line_search_growth`. By default a plain decrease test on ‖r‖ is not used: ‖r‖ mixes
+    /// forces and moments, and the full step of a beam under large end moments raises it
+    /// ~10³-fold on the way to quadratic convergence (the roll-up problem), where halving would
+    /// crawl. Networks ([`NewtonConfig::network`]) use the plain test (growth 1).
     pub line_search: bool,
     /// See `line_search` (dimensionless factor).
     pub line_search_growth: f64,
@@ -171,6 +172,15 @@ impl NewtonConfig {
             // step cuts (GMRES stalls after the long increments) without it, 24 iterations and
             // no cut with it.
             max_increment: 1.0,
+            // A monotone line search on ‖r‖ (the full step is kept when it does not raise ‖r‖;
+            // else halvings until ‖r‖ falls, and the full step only if none does). Measured on
+            // the step where a cell's 65 adhesions form in a 40 µm RVE under a small lateral
+            // compression (docs/FE2.md): with the roll-up's allowance (10⁴) the full steps climbed
+            // to ‖r‖ ~ 10⁵–10¹¹ and Newton failed or, cut, ended on another equilibrium; with 1
+            // it converged uncut in 19–34 iterations, on the branch of the neighbouring F. The
+            // 100 µm homeostasis scene's first 20 s: 178 iterations and no cut instead of 582 and
+            // 6 cuts (one step of 420 iterations).
+            line_search_growth: 1.0,
             ..Self::default()
         }
     }

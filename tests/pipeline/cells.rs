@@ -443,6 +443,51 @@ fn a_step_solved_in_pieces_draws_the_events_of_the_step_solved_whole() {
     assert!(whole.3.amax() > 0.0 && diff < 1e-2, "{diff:.3e}");
 }
 
+/// Found through the FE² strip with cells (docs/FE2.md): in the step where a cell's 65 adhesions
+/// form, the 40 µm RVE under a small lateral compression did not converge without cutting the
+/// step (the line search let full Newton steps raise ‖r‖ 10⁴-fold, to 10⁵–10¹¹), and the cut
+/// solves ended on another equilibrium, 10–15 % off in P. With the network solver's monotone line
+/// search the step converges uncut at every F of the scan (cuts are turned off here, so a failure
+/// is an error), and P is a smooth function of F across it: its second differences are a small
+/// fraction of its first.
+#[test]
+fn the_step_where_adhesions_form_converges_uncut_and_smoothly_in_f() {
+    let mut scene = Scene::preset("homeostasis").unwrap();
+    scene.rve.edge_length = 40.0;
+    scene.solver.min_step_fraction = 1.0;
+    let net =
+        homeostat::simulation::scene_network(&scene, std::path::Path::new("."), None).unwrap();
+    let g = RveGeometry::from_network(&net);
+    let mut m = RveMaterialPoint::new(Simulation::new(scene, &g).unwrap()).unwrap();
+    m.do_step(&Matrix3::identity(), 0.0, 1.0).unwrap();
+    let saved = m.snapshot();
+    let p: Vec<Matrix3<f64>> = [-1.0e-3, -9e-4, -8e-4, -7e-4, -6e-4]
+        .iter()
+        .map(|&s| {
+            m.restore(saved.as_ref()).unwrap();
+            let f = Matrix3::from_diagonal(&Vector3::new(1.0 + s, 1.0, 1.0));
+            m.do_step(&f, 1.0, 1.0)
+                .unwrap_or_else(|e| panic!("F11 = 1 {s:+e}: {e}"));
+            let formed = m
+                .outputs()
+                .into_iter()
+                .find(|(n, _)| n == "cells.focal_adhesions")
+                .unwrap()
+                .1;
+            assert_eq!(formed, 65.0, "the adhesions form in this step");
+            m.stress_pk1()
+        })
+        .collect();
+    for w in p.windows(3) {
+        let second = (w[0] - 2.0 * w[1] + w[2]).amax();
+        let first = (w[2] - w[0]).amax();
+        assert!(
+            first > 0.0 && second <= 0.05 * first,
+            "P not smooth in F: second difference {second:.3e}, first {first:.3e}"
+        );
+    }
+}
+
 #[test]
 fn disrupting_actomyosin_lets_every_adhesion_dissolve() {
     let g = network();
