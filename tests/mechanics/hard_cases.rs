@@ -436,3 +436,36 @@ fn a_cancelled_newton_solve_stops_at_the_next_iteration() {
     flag.store(false, std::sync::atomic::Ordering::Relaxed);
     solver.solve_path(&mut p, &mut state, 0.0, 1.0).unwrap();
 }
+
+/// Issue #12, item 6 (an independent check found 50 % simple shear of a small generic network
+/// converging in one load step but stopping at λ ≈ 10⁻⁴ with 5–20): the same F must be reached
+/// whatever the number of load steps, and to the same equilibrium. Three random generic networks
+/// with the network solver (LDLᵀ + GMRES, damped, monotone line search), 1, 5 and 20 load steps:
+/// all converge, and P agrees to 10⁻⁸ of max |P| (measured: 10 digits; with the default LU solver
+/// too, at 2–4× the iterations).
+#[test]
+fn simple_shear_50_percent_reaches_one_equilibrium_whatever_the_number_of_load_steps() {
+    let f = Matrix3::new(1.0, 0.0, 0.5, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0);
+    for seed in [1u64, 2, 3] {
+        let g = model::random_geometry(40, Vector3::new(15.0, 15.0, 15.0), 3, seed);
+        let mut reference: Option<Matrix3<f64>> = None;
+        for steps in [1usize, 5, 20] {
+            let mut s = solver(&g, Effects::new());
+            *s.newton_config() = NewtonConfig {
+                log_iterations: false,
+                ..NewtonConfig::network()
+            };
+            s.deform_to(&f, steps)
+                .unwrap_or_else(|e| panic!("seed {seed}, {steps} load steps: {e}"));
+            let p = s.stress().unwrap();
+            assert!(finite(&p) && state_finite(&s) && p[(0, 2)] > 0.0, "{p}");
+            match &reference {
+                None => reference = Some(p),
+                Some(r) => assert!(
+                    (p - r).amax() <= 1e-8 * r.amax(),
+                    "seed {seed}: {steps} load steps end at another P: {p} vs {r}"
+                ),
+            }
+        }
+    }
+}
