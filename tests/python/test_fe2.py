@@ -187,6 +187,42 @@ def test_a_discarding_rve_point_cuts_the_step_and_keeps_its_state(fmu_path, mode
     assert np.array_equal(seen[-1][1].view(np.uint64), P_direct.view(np.uint64)), (seen[-1][1], P_direct)
 
 
+class _FailingOnce:
+    """A model that rejects the first Newton iterate after the predictor of every step (as an RVE
+    point rejects an overshooting F), and is otherwise the direct neo-Hookean law."""
+
+    def __init__(self, inner):
+        self.inner, self.calls_in_step, self.failures = inner, 0, 0
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def linearize(self, u, t, h):
+        self.calls_in_step += 1
+        if self.calls_in_step == 2:
+            self.failures += 1
+            return None, None, ["point 0: fmi2DoStep discard: rejected iterate"]
+        return self.inner.linearize(u, t, h)
+
+    def commit(self):
+        self.calls_in_step = 0
+        self.inner.commit()
+
+
+def test_a_point_failure_at_a_later_iterate_halves_the_increment_instead_of_cutting():
+    """A material point that fails at an iterate after the first (not at the step's predictor)
+    makes the macroscopic Newton halve its increment and go on, instead of cutting the step: the
+    run takes the steps it would take anyway (no cut), and ends where the run without failures
+    ends, to the solver tolerance."""
+    problem = beam_bending(6, 1, 1, angle=np.radians(20))
+    plain = _beam_run(fe.DirectNeoHookean(problem, MU, LAMBDA), problem, 0.5)
+    failing = _FailingOnce(fe.DirectNeoHookean(problem, MU, LAMBDA))
+    res = _beam_run(failing, problem, 0.5)
+    assert failing.failures == 2 and res["cuts"] == 0 and len(res["history"]) == 2
+    assert all(r["backtracks"] == 1 for r in res["history"])
+    assert np.abs(res["u"] - plain["u"]).max() <= 1e-9 * np.abs(plain["u"]).max()
+
+
 def test_the_scene_hook_reaches_the_fmu(fmu_path):
     """The tissue demo's --scene option is the FMU's `scene` parameter: an unknown name fails at
     instantiation with the FMU's message listing the presets."""

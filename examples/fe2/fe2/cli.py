@@ -88,7 +88,12 @@ def solve_fmu(problem, fmu, params, settings, out, tangent="consistent", vtk=Tru
         log(f"== {label or problem.name}: {problem.n_points} material points ({params.get('model')}) "
             f"on {ranks()} rank(s), tangent {tangent}")
         t1 = time.perf_counter()
-        result = fe.run(problem, model, settings, log=log, on_step=rec)
+        failure = None
+        try:
+            result = fe.run(problem, model, settings, log=log, on_step=rec)
+        except fe.StepFailed as e:
+            # what converged before the failure is still a result: write it, then fail
+            failure, result = e, e.partial
         wall = time.perf_counter() - t1
         stats = pts.stats()
         comm_time = pts.comm_time
@@ -96,7 +101,12 @@ def solve_fmu(problem, fmu, params, settings, out, tangent="consistent", vtk=Tru
         pts.close()
     summary = _summary(problem, params, settings, result, wall, t_init, tangent)
     summary["material_points"] = _stats_summary(stats, comm_time)
+    if failure is not None:
+        summary["failed"] = str(failure)
     rec.finish(summary)
+    if failure is not None:
+        # result.npz holds the final state's P: after a failure the last P is a failed iterate's
+        raise failure
     _save_arrays(out, problem, result, model)
     return result, summary
 
@@ -149,7 +159,12 @@ def _problem(args):
 
 
 def _rve_params(args):
-    return {"model": "rve", "scene": args.scene, "edge_length": args.edge, "concentration": args.concentration,
+    # a scene file given relative to the working directory: the FMU resolves relative paths
+    # against its own resources/, so pass it absolute
+    scene = args.scene
+    if scene.endswith(".toml") and pathlib.Path(scene).is_file():
+        scene = str(pathlib.Path(scene).resolve())
+    return {"model": "rve", "scene": scene, "edge_length": args.edge, "concentration": args.concentration,
             "seed": args.seed, "internal_time_step": args.internal_time_step or args.dt}
 
 

@@ -219,10 +219,19 @@ class Settings:
     max_total_cuts: int = 64
     min_dt: float = 1e-6
     print_iterations: bool = True
+    # a Newton increment at which a material point fails (fmi2Discard/fmi2Error) is halved up to
+    # this many times before the step is cut: the failure is often the increment's, not the
+    # step's (an RVE with cells can reject an overshooting iterate at any time step)
+    max_backtracks: int = 4
 
 
 class StepFailed(RuntimeError):
-    pass
+    """A step that could not be completed after the allowed cuts; `partial` holds what run()
+    had converged until then (the dict run() returns), so that a caller can still write it."""
+
+    def __init__(self, message, partial=None):
+        super().__init__(message)
+        self.partial = partial
 
 
 TIMERS = {"material": 0.0, "assembly": 0.0, "linear_solve": 0.0}
@@ -249,12 +258,13 @@ def _solve_step(problem, model, u_n, K_n, t, h, s, log):
     u = u_n + du
     residuals = []
     ref = None
+    backtracks = 0
+    R, K, failures = model.linearize(u, t, h)
     for k in range(s.max_iterations + 1):
-        R, K, failures = model.linearize(u, t, h)
         if failures:
             reason = f"material point failure at iterate {k}: {failures[0]!r}" + (
                 f" (and {len(failures) - 1} more)" if len(failures) > 1 else "")
-            return None, None, {"residuals": residuals, "reason": reason}
+            return None, None, {"residuals": residuals, "reason": reason, "backtracks": backtracks}
         r = float(np.linalg.norm(R[I])) if len(I) else 0.0
         if ref is None:
             ref = max(float(np.linalg.norm(R[D])), r)
@@ -264,12 +274,22 @@ def _solve_step(problem, model, u_n, K_n, t, h, s, log):
         if not np.isfinite(r):
             return None, None, {"residuals": residuals, "reason": f"non-finite residual at iterate {k}"}
         if r <= max(s.rtol * ref, s.atol):
-            return u, K, {"residuals": residuals, "reference": ref, "lambda": lam, "R": R}
+            return u, K, {"residuals": residuals, "reference": ref, "lambda": lam, "R": R,
+                          "backtracks": backtracks}
         if k == s.max_iterations:
             break
         du = _timed_solve(*condense(K, -R, D=D))
-        u = u + du
-    return None, None, {"residuals": residuals,
+        alpha = 1.0
+        for back in range(s.max_backtracks + 1):
+            R, K, failures = model.linearize(u + alpha * du, t, h)
+            if not failures or back == s.max_backtracks:
+                break
+            alpha *= 0.5
+            backtracks += 1
+            if s.print_iterations:
+                log(f"    iter {k + 1:2d}  {len(failures)} material point(s) failed: increment halved to {alpha:g}")
+        u = u + alpha * du
+    return None, None, {"residuals": residuals, "backtracks": backtracks,
                         "reason": f"no convergence in {s.max_iterations} iterations (|R| = {residuals[-1]:.3e})"}
 
 
@@ -320,7 +340,8 @@ def run(problem, model, settings, log=print, on_step=None):
             log(f"  cut: {rec['reason']}; retrying with dt = {h_try / 2:.6g} s")
             cut_reasons.append({"time": t, "dt": h_try, "reason": rec["reason"]})
             if cuts_in_a_row > s.max_cuts or total_cuts > s.max_total_cuts or h_try / 2 < s.min_dt:
-                raise StepFailed(f"step from t = {t} s failed after {cuts_in_a_row} cuts: {rec['reason']}")
+                raise StepFailed(f"step from t = {t} s failed after {cuts_in_a_row} cuts: {rec['reason']}",
+                                 {"u": u, "history": history, "cuts": total_cuts, "cut_reasons": cut_reasons})
             h = h_try / 2
             continue
         model.commit()
