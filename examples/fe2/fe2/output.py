@@ -27,6 +27,8 @@ class Recorder:
                           **{f"{k}_uN": v for k, v in reactions.items()},
                           "newton_iterations": rec["iterations"] if rec else 0,
                           "cuts_so_far": rec["cuts_so_far"] if rec else 0})
+        # rewritten at every step: a long run that is stopped (Ctrl-C, a job limit) keeps its series
+        self._write_csv()
         if not self.vtk:
             return
         b = pb.basis
@@ -39,20 +41,29 @@ class Recorder:
                      cell_data={"P": [Pc.reshape(-1, 9)], "P_11": [Pc[:, 0, 0]]})
         self.snapshots.append((t, name))
 
+    def _write_csv(self):
+        _write_csv_rows(self.out / "reaction.csv", self.rows)
+
     def finish(self, summary, plot_key=None):
         out = self.out
         if self.vtk:
             entries = "\n".join(f'    <DataSet timestep="{t!r}" part="0" file={quoteattr(n)}/>' for t, n in self.snapshots)
             (out / "fe2.pvd").write_text('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n'
                                          f"  <Collection>\n{entries}\n  </Collection>\n</VTKFile>\n")
-        with open(out / "reaction.csv", "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(self.rows[0]))
-            w.writeheader()
-            w.writerows(self.rows)
+        self._write_csv()
         (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_jsonable) + "\n")
         key = plot_key or next(k for k in self.rows[0] if k.endswith("_uN"))
         plot_series(out / "reaction.png", [r["time_s"] for r in self.rows], [r[key] for r in self.rows],
                     "time (s)", f"{key[:-3]} (µN)", f"{self.problem.name}: reaction at the clamp")
+
+
+def _write_csv_rows(path, rows):
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(path)
 
 
 def _jsonable(x):
