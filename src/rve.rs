@@ -164,6 +164,7 @@ impl Rve {
             model.num_nodes(),
             model.elements.iter().map(|e| e.nodes.clone()).collect(),
         )?;
+        let effect_seconds = vec![EffectSeconds::default(); effects.len()];
         let mut rve = Self {
             model,
             effects,
@@ -181,9 +182,8 @@ impl Rve {
             warm_start: None,
             chain: None,
             counters: WorkspaceCounters::default(),
-            effect_seconds: Vec::new(),
+            effect_seconds,
         };
-        rve.effect_seconds = vec![EffectSeconds::default(); rve.effects.len()];
         let reference = rve.reference_state();
         rve.sync_pattern(&reference)
             .map_err(|e| RveError::Invalid(e.0))?;

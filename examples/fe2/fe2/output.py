@@ -42,7 +42,12 @@ class Recorder:
         self.snapshots.append((t, name))
 
     def _write_csv(self):
-        _write_csv_rows(self.out / "reaction.csv", self.rows)
+        path, tmp = self.out / "reaction.csv", self.out / "reaction.csv.tmp"
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(self.rows[0]))
+            w.writeheader()
+            w.writerows(self.rows)
+        tmp.replace(path)
 
     def finish(self, summary, plot_key=None):
         out = self.out
@@ -55,15 +60,6 @@ class Recorder:
         key = plot_key or next(k for k in self.rows[0] if k.endswith("_uN"))
         plot_series(out / "reaction.png", [r["time_s"] for r in self.rows], [r[key] for r in self.rows],
                     "time (s)", f"{key[:-3]} (µN)", f"{self.problem.name}: reaction at the clamp")
-
-
-def _write_csv_rows(path, rows):
-    tmp = path.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    tmp.replace(path)
 
 
 def _jsonable(x):
