@@ -2,9 +2,11 @@
 //! factorisation, solve) and per consistent tangent, against network size, with the measured
 //! scaling exponent.
 //!
-//! `cargo run --release --example rve_bench -- [--nodes 5000,20000,74000] [--solver ldlt|cholesky|lu|lu-simplicial] [--ordering nd|amd] [--no-krylov] [--generated]`
+//! `cargo run --release --example rve_bench -- [--nodes 5000,20000,74000] [--solver ldlt|cholesky|lu|lu-simplicial] [--ordering nd|amd] [--no-krylov] [--generated] [--condense]`
 //!
 //! `--generated`: networks from the paper's generator (1.5 mg/ml, seed 1) instead of random ones.
+//! `--condense`: fiber-interior nodes condensed out before the factorisation
+//! (`LinearSolverConfig::condense`; with GMRES or LU).
 //!
 //! Default: LDLᵀ of ½(K+Kᵀ) preconditioning GMRES on K (`NewtonConfig::network`).
 //!
@@ -41,6 +43,7 @@ fn main() -> anyhow::Result<()> {
     }
     let krylov = !args.iter().any(|a| a == "--no-krylov");
     let generated = args.iter().any(|a| a == "--generated");
+    let condense = args.iter().any(|a| a == "--condense");
     let factorization = match args
         .iter()
         .position(|a| a == "--solver")
@@ -64,7 +67,7 @@ fn main() -> anyhow::Result<()> {
         Some(other) => anyhow::bail!("unknown --ordering {other} (nd, amd)"),
     };
     println!(
-        "solver: {factorization:?}, ordering {ordering:?}, GMRES on K: {krylov}, networks: {}\n",
+        "solver: {factorization:?}, ordering {ordering:?}, GMRES on K: {krylov}, condensed: {condense}, networks: {}\n",
         if generated {
             "generated (1.5 mg/ml)"
         } else {
@@ -72,8 +75,8 @@ fn main() -> anyhow::Result<()> {
         }
     );
     let density = 74000.0 / 245f64.powi(3);
-    println!("| nodes | fibers | DOFs | assembly (s) | factor (s) | solve (s) | Newton its | s / iteration | tangent (s) |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("| nodes | fibers | DOFs | factorised dimension | nnz(factor) | assembly (s) | factor (s) | solve (s) | Newton its | s / iteration | tangent (s) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     let mut points = Vec::new();
     for &n in &sizes {
         let edge = (n as f64 / density).cbrt();
@@ -99,6 +102,7 @@ fn main() -> anyhow::Result<()> {
         };
         config.linear_solver.factorization = factorization;
         config.linear_solver.ordering = ordering;
+        config.linear_solver.condense = condense;
         if !krylov
             || matches!(
                 factorization,
@@ -122,9 +126,12 @@ fn main() -> anyhow::Result<()> {
             tangent_times.push(t.elapsed().as_secs_f64());
         }
         let tt = median(tangent_times);
+        let lc = s.linear_solver_counters();
         println!(
-            "| {n} | {} | {dofs} | {:.3} | {:.3} | {:.3} | {} | {:.3} | {:.3} |",
+            "| {n} | {} | {dofs} | {} | {} | {:.3} | {:.3} | {:.3} | {} | {:.3} | {:.3} |",
             g.fibers.len(),
+            lc.reduced_dimension,
+            lc.nnz_factor,
             r.assembly_seconds,
             r.factor_seconds,
             r.solve_seconds,

@@ -97,8 +97,10 @@ pub struct LinearSolverConfig {
     /// with |d_j| ≤ `pivot_tolerance`·max_i |S_ij| counts as zero, S = ½(K+Kᵀ).
     pub pivot_tolerance: f64,
     /// Reject the factorisation as singular when the estimated reciprocal 1-norm condition
-    /// number 1/(‖A‖₁‖A⁻¹‖₁) is below this (dimensionless). `None` skips the estimate, which
-    /// costs a few solves. This is the only numerical-singularity test of LU, whose pivots
+    /// number 1/(‖Â‖₁‖Â⁻¹‖₁) of the equilibrated matrix Â = W·A·W is below this
+    /// (dimensionless); W = diag(1/√|a_jj|) (Jacobi scaling), so that the test does not depend
+    /// on the units of the DOFs nor on one very stiff fiber. `None`
+    /// skips the estimate, which costs a few solves. This is the only numerical-singularity test of LU, whose pivots
     /// faer does not expose.
     pub min_rcond: Option<f64>,
     /// With LLᵀ/LDLᵀ: solve the true system K·x = b by GMRES preconditioned with the
@@ -371,7 +373,8 @@ pub struct LinearSolverCounters {
     pub solve_count: usize,
     /// Time in the solves, s.
     pub solve_seconds: f64,
-    /// Last reciprocal condition estimate 1/(‖A‖₁‖A⁻¹‖₁), if computed.
+    /// Last reciprocal condition estimate 1/(‖Â‖₁‖Â⁻¹‖₁) of the equilibrated matrix (see
+    /// [`LinearSolverConfig::min_rcond`]), if computed.
     pub last_rcond: Option<f64>,
     /// Total GMRES iterations (with [`LinearSolverConfig::krylov`]).
     pub krylov_iterations: usize,
@@ -520,11 +523,10 @@ impl SymmetricPart {
         SymbolicSparseColMatRef::new_checked(n, n, &self.col_ptr, None, &self.row_idx)
     }
 
-    /// Refills S = ½(A+Aᵀ) from A's values; returns ‖S‖₁.
-    fn refill(&mut self, a_val: &[f64]) -> f64 {
+    /// Refills S = ½(A+Aᵀ) from A's values and its column scales.
+    fn refill(&mut self, a_val: &[f64]) {
         let n = self.col_ptr.len() - 1;
         let get = |p: usize| if p == NONE { 0.0 } else { a_val[p] };
-        let mut col_sum = vec![0.0f64; n];
         self.col_scale.iter_mut().for_each(|s| *s = 0.0);
         for j in 0..n {
             for k in self.col_ptr[j]..self.col_ptr[j + 1] {
@@ -532,15 +534,38 @@ impl SymmetricPart {
                 let v = 0.5 * (get(self.src_a[k]) + get(self.src_at[k]));
                 self.values[k] = v;
                 let av = v.abs();
-                col_sum[j] += av;
                 self.col_scale[j] = self.col_scale[j].max(av);
                 if i != j {
-                    col_sum[i] += av;
                     self.col_scale[i] = self.col_scale[i].max(av);
                 }
             }
         }
-        col_sum.into_iter().fold(0.0, f64::max)
+    }
+
+    /// [`equilibrated_norm1`] of S (its column scales are its row scales).
+    fn equilibrated_norm1(&self) -> (f64, Vec<f64>) {
+        let n = self.col_ptr.len() - 1;
+        let mut diag = vec![0.0f64; n];
+        for j in 0..n {
+            for k in self.col_ptr[j]..self.col_ptr[j + 1] {
+                if self.row_idx[k] == j {
+                    diag[j] = self.values[k].abs();
+                }
+            }
+        }
+        let root = root_of_scale(&diag, &self.col_scale);
+        let mut col_sum = vec![0.0f64; n];
+        for j in 0..n {
+            for k in self.col_ptr[j]..self.col_ptr[j + 1] {
+                let i = self.row_idx[k];
+                let av = self.values[k].abs() / (root[i] * root[j]);
+                col_sum[j] += av;
+                if i != j {
+                    col_sum[i] += av;
+                }
+            }
+        }
+        (col_sum.into_iter().fold(0.0, f64::max), root)
     }
 }
 
@@ -1121,10 +1146,8 @@ impl LinearSolver {
             }
         };
         let stack = MemStack::new(&mut an.factor_mem);
-        let norm1;
         match &mut an.kernel {
             Kernel::LuColamd { symbolic, numeric } => {
-                norm1 = col_norm1(a_ref);
                 if let Some(dof) = zero_row_or_column(a_ref) {
                     return Err(singular(
                         dof,
@@ -1158,7 +1181,6 @@ impl LinearSolver {
                 at,
                 at_values,
             } => {
-                norm1 = col_norm1(a_ref);
                 if let Some(dof) = zero_row_or_column(a_ref) {
                     return Err(singular(
                         dof,
@@ -1201,7 +1223,6 @@ impl LinearSolver {
                 row_fwd,
                 row_inv,
             } => {
-                norm1 = col_norm1(a_ref);
                 if let Some(dof) = zero_row_or_column(a_ref) {
                     return Err(singular(
                         dof,
@@ -1233,7 +1254,7 @@ impl LinearSolver {
                 ldlt,
             } => {
                 *ldlt = cfg.factorization == Factorization::Ldlt;
-                norm1 = s.refill(a_val);
+                s.refill(a_val);
                 let s_ref = SparseColMatRef::new(s.symbolic(), &s.values[..]);
                 let tol = cfg.pivot_tolerance;
                 // Classifies the LDLᵀ pivots (in elimination order) into the inertia and
@@ -1375,7 +1396,11 @@ impl LinearSolver {
         // Numerical singularity test by the 1-norm condition estimate (the only one for LU).
         if let Some(min_rcond) = cfg.min_rcond {
             let tc = Instant::now();
-            let (inv_norm, null_dof) = estimate_inverse_norm1(an, SOLVE_PAR);
+            let (norm1, root_scale) = match &an.kernel {
+                Kernel::Symmetric { s, .. } => s.equilibrated_norm1(),
+                _ => equilibrated_norm1(a_ref),
+            };
+            let (inv_norm, null_dof) = estimate_inverse_norm1(an, SOLVE_PAR, &root_scale);
             let rcond = if inv_norm.is_finite() && norm1 > 0.0 {
                 1.0 / (norm1 * inv_norm)
             } else {
@@ -1742,10 +1767,50 @@ fn zero_row_or_column(a: SparseColMatRef<'_, usize, f64>) -> Option<usize> {
     }
 }
 
-fn col_norm1(a: SparseColMatRef<'_, usize, f64>) -> f64 {
-    (0..a.ncols())
-        .map(|j| a.val_of_col(j).iter().map(|v| v.abs()).sum::<f64>())
-        .fold(0.0, f64::max)
+/// The symmetric (Jacobi) equilibration of A for the condition estimate: W = diag(1/√c) with
+/// c_j = |a_jj|, or the largest |entry| of row and column j where the diagonal is zero (1 for
+/// an empty row and column); returns ‖W·A·W‖₁ and √c. Measured on W·A·W the condition number
+/// does not depend on the units of the DOFs (µm against rad) nor on the stiffness of one very
+/// short fiber, only on how nearly singular the structure is (van der Sluis: for a symmetric
+/// positive definite A this scaling is within a factor of the row length of the best one).
+fn equilibrated_norm1(a: SparseColMatRef<'_, usize, f64>) -> (f64, Vec<f64>) {
+    let n = a.ncols();
+    let mut diag = vec![0.0f64; n];
+    let mut max = vec![0.0f64; n];
+    for j in 0..n {
+        for (i, v) in a.row_idx_of_col(j).zip(a.val_of_col(j)) {
+            max[i] = max[i].max(v.abs());
+            max[j] = max[j].max(v.abs());
+            if i == j {
+                diag[j] += v.abs();
+            }
+        }
+    }
+    let root = root_of_scale(&diag, &max);
+    let norm = (0..n)
+        .map(|j| {
+            a.row_idx_of_col(j)
+                .zip(a.val_of_col(j))
+                .map(|(i, v)| v.abs() / (root[i] * root[j]))
+                .sum::<f64>()
+        })
+        .fold(0.0, f64::max);
+    (norm, root)
+}
+
+/// √c_j of [`equilibrated_norm1`] from the diagonal's and the row/column maxima's magnitudes.
+fn root_of_scale(diag: &[f64], max: &[f64]) -> Vec<f64> {
+    diag.iter()
+        .zip(max)
+        .map(|(&d, &m)| {
+            let c = if d > 0.0 { d } else { m };
+            if c > 0.0 && c.is_finite() {
+                c.sqrt()
+            } else {
+                1.0
+            }
+        })
+        .collect()
 }
 
 /// Column elimination tree, column counts of R (Cholesky factor of AᵀA) under the column
@@ -2117,9 +2182,10 @@ fn gmres(
     }
 }
 
-/// Hager–Higham estimate of ‖A⁻¹‖₁ (LAPACK `dlacn2`), and the DOF of the largest entry of the
-/// best vector A⁻¹x found, which approximates a null vector when A is nearly singular.
-fn estimate_inverse_norm1(an: &mut Inner, par: Par) -> (f64, usize) {
+/// Hager–Higham estimate of ‖Â⁻¹‖₁ (LAPACK `dlacn2`) for the equilibrated Â = W·A·W,
+/// W⁻¹ = diag(`root_scale`), and the DOF of the largest entry of the best vector Â⁻¹x found,
+/// which approximates a null vector when A is nearly singular.
+fn estimate_inverse_norm1(an: &mut Inner, par: Par, root_scale: &[f64]) -> (f64, usize) {
     let n = an.pattern.n;
     if n == 0 {
         return (0.0, 0);
@@ -2140,8 +2206,11 @@ fn estimate_inverse_norm1(an: &mut Inner, par: Par) -> (f64, usize) {
         best.0
     };
     let norm1 = |v: &[f64]| v.iter().map(|a| a.abs()).sum::<f64>();
+    // (W·A·W)⁻¹ = W⁻¹·A⁻¹·W⁻¹ and its transpose, W⁻¹ = diag(root_scale)
     let solve = |an: &mut Inner, v: &mut [f64], t: bool| {
+        v.iter_mut().zip(root_scale).for_each(|(x, r)| *x *= r);
         solve_raw(an, MatMut::from_column_major_slice_mut(v, n, 1), par, t);
+        v.iter_mut().zip(root_scale).for_each(|(x, r)| *x *= r);
     };
     solve(an, &mut x, false);
     let mut est = norm1(&x);
@@ -2807,20 +2876,81 @@ mod tests {
         }
     }
 
+    /// 1/(‖Â‖₁‖Â⁻¹‖₁) of Â = W·A·W, W = diag(1/√|a_jj|) (row/column max where a_jj = 0).
+    fn dense_equilibrated_rcond(d: &nalgebra::DMatrix<f64>) -> f64 {
+        let n = d.nrows();
+        let w: Vec<f64> = (0..n)
+            .map(|j| {
+                let c = if d[(j, j)] != 0.0 {
+                    d[(j, j)].abs()
+                } else {
+                    d.column(j).amax().max(d.row(j).amax())
+                };
+                1.0 / c.sqrt()
+            })
+            .collect();
+        let e = nalgebra::DMatrix::from_fn(n, n, |i, j| w[i] * d[(i, j)] * w[j]);
+        let inv = e.clone().try_inverse().unwrap();
+        let norm1 = |m: &nalgebra::DMatrix<f64>| {
+            (0..m.ncols())
+                .map(|j| m.column(j).abs().sum())
+                .fold(0.0, f64::max)
+        };
+        1.0 / (norm1(&e) * norm1(&inv))
+    }
+
+    #[test]
+    fn a_badly_scaled_but_regular_matrix_is_not_singular() {
+        // D·A·D with D spanning 10⁻⁵…10⁵ (DOFs in wildly different units): its plain condition
+        // number is ~10²⁰, the equilibrated one that of A; the old unscaled test rejected it
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let n_nodes = 20;
+        let edges = random_edges(n_nodes, 2, &mut rng);
+        for (f, o) in ALL {
+            let a0 = block_matrix(n_nodes, &edges, !is_lu(f), true, 0.0, &mut rng);
+            let mut a = a0.clone();
+            let n = a.nrows();
+            let dd: Vec<f64> = (0..n)
+                .map(|i| 10f64.powf(-5.0 + 10.0 * i as f64 / (n - 1) as f64))
+                .collect();
+            let (sym, val) = a.parts_mut();
+            for j in 0..n {
+                for k in sym.col_ptr()[j]..sym.col_ptr()[j + 1] {
+                    val[k] *= dd[sym.row_idx()[k]] * dd[j];
+                }
+            }
+            let reference = dense_equilibrated_rcond(&dense(&a));
+            assert!(reference > 1e-6, "{reference:e}");
+            let mut s = LinearSolver::new(cfg(f, o));
+            s.analyze(a.symbolic()).unwrap();
+            s.factor(a.as_ref())
+                .unwrap_or_else(|e| panic!("{f:?}/{o:?}: {e}"));
+            let est = s.counters().last_rcond.unwrap();
+            assert!(
+                est >= reference * (1.0 - 1e-10) && est <= 10.0 * reference,
+                "{f:?}/{o:?}: {est:e} vs {reference:e}"
+            );
+            // (D·A·D)·x = D·b̂ is solved by x = D⁻¹·y with A·y = b̂
+            let b_hat: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let y = solve_once(cfg(f, o), &a0, &b_hat).unwrap();
+            let mut x: Vec<f64> = b_hat.iter().zip(&dd).map(|(b, d)| b * d).collect();
+            s.solve_in_place(&mut x).unwrap();
+            let dx: Vec<f64> = x.iter().zip(&dd).map(|(x, d)| x * d).collect();
+            assert!(
+                rel_diff(&dx, &y) < 1e-8,
+                "{f:?}/{o:?}: {:e}",
+                rel_diff(&dx, &y)
+            );
+        }
+    }
+
     #[test]
     fn condition_estimate_brackets_the_dense_reference() {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let n_nodes = 20;
         let edges = random_edges(n_nodes, 2, &mut rng);
         let a = block_matrix(n_nodes, &edges, false, false, 0.0, &mut rng);
-        let d = dense(&a);
-        let inv = d.clone().try_inverse().unwrap();
-        let norm1 = |m: &nalgebra::DMatrix<f64>| {
-            (0..m.ncols())
-                .map(|j| m.column(j).abs().sum())
-                .fold(0.0, f64::max)
-        };
-        let true_rcond = 1.0 / (norm1(&d) * norm1(&inv));
+        let true_rcond = dense_equilibrated_rcond(&dense(&a));
         for (f, o) in [
             (Factorization::Lu, Ordering::Amd),
             (Factorization::Lu, Ordering::Colamd),

@@ -235,6 +235,13 @@ pub struct SolveReport {
     pub log: Vec<IterationRecord>,
     /// Why each cut step failed: (λ it aimed at, reason).
     pub cut_reasons: Vec<(f64, String)>,
+    /// Inertia (positive, negative, zero eigenvalues, by Sylvester's law) of the symmetric part
+    /// of the last matrix factorised by LDLᵀ up to the end of the last converged step (its
+    /// last Newton iteration, or a tangent factorised at its end). In quasi-static mode that
+    /// is the stiffness of the equilibrium reached: no negative eigenvalue, a stable one (a
+    /// local minimum of the energy); k negative, a saddle with k unstable directions (a branch
+    /// past a bifurcation). `None` with LU/LLᵀ, or when no LDLᵀ factorisation was made.
+    pub inertia: Option<(usize, usize, usize)>,
 }
 
 impl SolveReport {
@@ -256,6 +263,14 @@ impl SolveReport {
         self.krylov_iterations += r.krylov_iterations;
         self.log.extend(r.log.iter().cloned());
         self.cut_reasons.extend(r.cut_reasons.iter().cloned());
+        if r.inertia.is_some() {
+            self.inertia = r.inertia;
+        }
+    }
+
+    /// Negative eigenvalues of [`Self::inertia`], if known.
+    pub fn negative_eigenvalues(&self) -> Option<usize> {
+        self.inertia.map(|(_, negative, _)| negative)
     }
 }
 
@@ -472,6 +487,9 @@ impl NewtonSolver {
                     report.steps += 1;
                     report.final_residual_norm = residual_norm;
                     report.energy = energy;
+                    if let Some(i) = self.linear.inertia() {
+                        report.inertia = Some(i);
+                    }
                     lambda = target;
                     let used = report.iterations - iterations_before;
                     if used <= self.config.max_iterations / 3 {

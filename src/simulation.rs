@@ -88,6 +88,11 @@ pub struct StepReport {
     pub step_cuts: u64,
     /// Outer iterations of mixed control.
     pub mixed_iterations: u64,
+    /// Inertia (positive, negative, zero eigenvalues) of the last LDLᵀ-factorised system
+    /// matrix of the last step ([`crate::newton::SolveReport::inertia`]): in quasi-static mode
+    /// negative eigenvalues mean the equilibrium reached is unstable (a branch past a
+    /// bifurcation); with the drag it is the matrix of the time step (stiffness plus drag/Δt).
+    pub inertia: Option<(usize, usize, usize)>,
 }
 
 impl StepReport {
@@ -96,6 +101,9 @@ impl StepReport {
         self.newton_iterations += r.newton_iterations;
         self.step_cuts += r.step_cuts;
         self.mixed_iterations += r.mixed_iterations;
+        if r.inertia.is_some() {
+            self.inertia = r.inertia;
+        }
     }
 }
 
@@ -525,6 +533,7 @@ impl Simulation {
             newton_iterations: report.newton.iterations as u64,
             step_cuts: report.newton.step_cuts as u64,
             mixed_iterations: report.mixed_iterations as u64,
+            inertia: report.newton.inertia,
         })
     }
 

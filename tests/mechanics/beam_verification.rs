@@ -126,3 +126,63 @@ fn newton_converges_quadratically() {
     let last = *orders.last().unwrap();
     assert!(last > 1.8, "residuals {r:?}, orders {orders:?}");
 }
+
+/// The Newton report names the branch it ends on: a pinned column under an axial load below
+/// Euler's (Engesser-corrected) critical load ends on a stable straight equilibrium, above it
+/// on the unstable straight one, with as many unstable directions as the dense tangent has
+/// negative eigenvalues there (two: the first mode in both planes of the round section).
+#[test]
+fn the_newton_report_counts_the_unstable_directions_of_a_column_past_its_critical_load() {
+    use homeostat::beam::BeamSection;
+    use homeostat::newton::{NewtonConfig, NewtonSolver};
+    use homeostat::structure::StructureBuilder;
+    use nalgebra::Vector3;
+
+    let length = 5.0;
+    let s = BeamSection::collagen();
+    let euler = PI * PI * s.ei3 / (length * length);
+    let critical = euler / (1.0 + euler / s.ga2);
+    for (factor, unstable) in [(0.7, 0), (1.5, 2)] {
+        let mut b = StructureBuilder::new();
+        let sec = b.add_section(s);
+        let nodes = b.add_straight_beam(
+            Vector3::zeros(),
+            Vector3::new(length, 0.0, 0.0),
+            8,
+            Interpolation::Quadratic,
+            sec,
+        );
+        let (first, last) = (nodes[0], *nodes.last().unwrap());
+        for d in 0..4 {
+            b.support(first, d, 0.0);
+        }
+        b.support(last, 1, 0.0);
+        b.support(last, 2, 0.0);
+        b.load(
+            last,
+            Vector3::new(-factor * critical, 0.0, 0.0),
+            Vector3::zeros(),
+        );
+        let mut st = b.build().unwrap();
+        let mut solver = NewtonSolver::new(NewtonConfig::network());
+        let mut state = st.initial_state();
+        let report = solver.solve_path(&mut st, &mut state, 0.0, 1.0).unwrap();
+        let (k, _) = st.free_tangent_dense(&state).unwrap();
+        let dense_negative = ((&k + k.transpose()) * 0.5)
+            .symmetric_eigenvalues()
+            .iter()
+            .filter(|&&e| e < 0.0)
+            .count();
+        assert_eq!(
+            dense_negative, unstable,
+            "load {factor}·P_cr: dense tangent"
+        );
+        let (_, negative, zero) = report.inertia.expect("LDLᵀ inertia in the report");
+        assert_eq!(
+            (negative, zero),
+            (unstable, 0),
+            "load {factor}·P_cr: {:?}",
+            report.inertia
+        );
+    }
+}

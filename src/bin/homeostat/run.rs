@@ -321,6 +321,7 @@ fn run_in(args: &Args, scene: &Scene, dir: &Path) -> anyhow::Result<Outcome> {
             .expect("template"),
     );
     let (mut newton, mut cuts) = (0u64, 0u64);
+    let mut inertia = None;
     let mut failure = None;
     while sim.time() < stop * (1.0 - 1e-12) {
         if interrupted.load(Ordering::SeqCst) {
@@ -330,6 +331,7 @@ fn run_in(args: &Args, scene: &Scene, dir: &Path) -> anyhow::Result<Outcome> {
             Ok(r) => {
                 newton += r.newton_iterations;
                 cuts += r.step_cuts;
+                inertia = r.inertia.or(inertia);
             }
             // Stopped by Ctrl-C inside the step: the state is the last completed step's.
             Err(_) if interrupted.load(Ordering::SeqCst) => break,
@@ -406,6 +408,9 @@ fn run_in(args: &Args, scene: &Scene, dir: &Path) -> anyhow::Result<Outcome> {
         c.steps, sim.time(), start.elapsed().as_secs_f64(), c.newton_iterations, c.mixed_iterations, c.step_cuts,
         c.assembly_seconds, c.factor_seconds, c.solve_seconds
     );
+    if let Some(line) = inertia_line(inertia, sim.solver.rve.is_quasi_static()) {
+        eprintln!("  {line}");
+    }
     let effects = effect_cost_line(&sim);
     if !effects.is_empty() {
         eprintln!("  of which effects: {effects}");
@@ -414,6 +419,21 @@ fn run_in(args: &Args, scene: &Scene, dir: &Path) -> anyhow::Result<Outcome> {
         Some(e) => Outcome::Failed(e.into(), sim.time()),
         None if interrupted.load(Ordering::SeqCst) => Outcome::Interrupted(sim.time()),
         None => Outcome::Completed,
+    })
+}
+
+/// Which equilibrium the last step reached, from the inertia of its last LDLᵀ factorisation.
+fn inertia_line(inertia: Option<(usize, usize, usize)>, quasi_static: bool) -> Option<String> {
+    let (pos, neg, zero) = inertia?;
+    let counts = format!("{pos} positive, {neg} negative, {zero} zero eigenvalues");
+    Some(if !quasi_static {
+        format!("system matrix of the last step (stiffness + drag/Δt): {counts}")
+    } else if neg == 0 && zero == 0 {
+        format!("tangent stiffness of the last step: {counts} (a stable equilibrium)")
+    } else {
+        format!(
+            "tangent stiffness of the last step: {counts} (an UNSTABLE equilibrium: a branch past a bifurcation; a perturbed or smaller-step path may find a stable one)"
+        )
     })
 }
 
