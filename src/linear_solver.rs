@@ -169,11 +169,16 @@ impl Default for KrylovConfig {
             tolerance: 1e-10,
             max_iterations: 200,
             restart: 40,
-            // An inexact Newton direction with forcing term ≤ 1e-2 still converges (linearly at
-            // worst, and GMRES converges fully near equilibrium where K ≈ ½(K+Kᵀ)); far from
-            // equilibrium on large steps GMRES preconditioned by the symmetric part can stall
-            // at ~1e-3 after 200 iterations, and failing the step there costs a step cut.
-            accept_relative_residual: 1e-2,
+            // An inexact Newton direction d with ‖K·d + r‖ ≤ η‖r‖, η < 1, is a descent direction
+            // of ‖r‖² (rᵀK·d ≤ −(1 − η)‖r‖²), so the line search still makes progress, and GMRES
+            // converges fully near equilibrium where K ≈ ½(K+Kᵀ); far from it, on large steps,
+            // GMRES preconditioned by the symmetric part stalls (at 1e-3–1e-2 after 200
+            // iterations), and failing the step there costs a step cut. Measured: a 40 µm RVE
+            // with a cell, laterally compressed by 11 % (docs/FE2.md), whose predictor's matrix
+            // has 474 negative eigenvalues, stalled at 1.16e-2 and failed with 1e-2; with 0.1 it
+            // converges to the same P as with GMRES(200) and 1 000 iterations, at a quarter of
+            // that cost. The macroscopic tangent never accepts inexact solves.
+            accept_relative_residual: 0.1,
         }
     }
 }
