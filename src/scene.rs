@@ -252,6 +252,11 @@ pub struct SolverConfig {
     /// replaced, in factorisations (dimensionless, ≥ 0; 0: a factorisation at every Newton
     /// iteration; [`crate::linear_solver::ReuseConfig`]). Default 0.
     pub factorization_reuse: f64,
+    /// `ldlt_gmres` and `lu`: condense the fiber-interior nodes out of every linear system
+    /// before the factorisation and recover them after (exact;
+    /// [`crate::linear_solver::LinearSolverConfig::condense`]). Default false: measured, it
+    /// saves 17 % of a step at 60–100 µm and nothing at 150 µm (docs/BENCHMARKS.md).
+    pub condense: bool,
     /// Mixed (stress) control: tolerances and outer iterations.
     pub mixed: MixedControlConfig,
 }
@@ -268,6 +273,7 @@ impl Default for SolverConfig {
             linear_solver: LinearSolverKind::LdltGmres,
             krylov_tolerance: crate::linear_solver::KrylovConfig::default().tolerance,
             factorization_reuse: 0.0,
+            condense: false,
             mixed: MixedControlConfig::default(),
         }
     }

@@ -18,7 +18,7 @@ use nalgebra::{Matrix3, SMatrix};
 use crate::beam::{BeamSection, Interpolation};
 use crate::control::{ControlError, LoadReport, RveSolver, StressMask};
 use crate::homogenize::cauchy_stress;
-use crate::linear_solver::ReuseConfig;
+use crate::linear_solver::{LinearSolverConfig, ReuseConfig};
 use crate::model::{check_deformation_gradient, Discretisation, RveGeometry};
 use crate::network::{self, Network};
 use crate::newton::NewtonConfig;
@@ -307,6 +307,13 @@ pub fn newton_config(scene: &Scene) -> NewtonConfig {
             c
         }
         LinearSolverKind::Lu => NewtonConfig::default(),
+    };
+    let base = NewtonConfig {
+        linear_solver: LinearSolverConfig {
+            condense: s.condense,
+            ..base.linear_solver
+        },
+        ..base
     };
     NewtonConfig {
         residual_abs: s.residual_tolerance,

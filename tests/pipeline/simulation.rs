@@ -420,3 +420,35 @@ fn factorization_reuse_reaches_the_linear_solver() {
         Some(2.0)
     );
 }
+
+/// `solver.condense` reaches the linear solver, and the condensed solve is exact: a 1 % step of
+/// a generated network gives the uncondensed P to the Newton tolerance.
+#[test]
+fn condensation_reaches_the_linear_solver_and_keeps_the_answer() {
+    use homeostat::simulation::newton_config;
+    let mut scene = Scene::default();
+    assert!(!newton_config(&scene).linear_solver.condense);
+    scene.solver.condense = true;
+    assert!(newton_config(&scene).linear_solver.condense);
+    let stress = |condense: bool| {
+        let text = format!(
+            "[rve]\nedge_length = 40.0\n[protocol]\nkind = \"uniaxial_strain\"\naxis = 3\n\
+             strain = 0.01\nduration = 1.0\n[solver]\ntime_step = 1.0\ncondense = {condense}\n"
+        );
+        let scene = Scene::from_toml_str(&text, "condense test").unwrap();
+        let (net, _) = homeostat::network::generate(&scene.rve.generator_config(), None).unwrap();
+        let g = homeostat::model::RveGeometry::from_network(&net);
+        let mut sim = Simulation::new(scene, &g).unwrap();
+        sim.advance(1.0).unwrap();
+        assert_eq!(
+            sim.solver.linear_solver_counters().condensed_nodes > 0,
+            condense
+        );
+        sim.stress().unwrap()
+    };
+    let (plain, condensed) = (stress(false), stress(true));
+    assert!(
+        (plain - condensed).amax() < 1e-8 * plain.amax(),
+        "{plain} vs {condensed}"
+    );
+}
