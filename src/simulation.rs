@@ -18,7 +18,7 @@ use nalgebra::{Matrix3, SMatrix};
 use crate::beam::{BeamSection, Interpolation};
 use crate::control::{ControlError, LoadReport, RveSolver, StressMask};
 use crate::homogenize::cauchy_stress;
-use crate::linear_solver::{LinearSolverConfig, ReuseConfig};
+use crate::linear_solver::ReuseConfig;
 use crate::model::{check_deformation_gradient, Discretisation, RveGeometry};
 use crate::network::{self, Network};
 use crate::newton::NewtonConfig;
@@ -292,7 +292,7 @@ pub fn scene_network(
 /// Newton settings of a scene.
 pub fn newton_config(scene: &Scene) -> NewtonConfig {
     let s = &scene.solver;
-    let base = match s.linear_solver {
+    let mut base = match s.linear_solver {
         LinearSolverKind::LdltGmres => {
             let mut c = NewtonConfig::network();
             if let Some(k) = c.linear_solver.krylov.as_mut() {
@@ -308,13 +308,7 @@ pub fn newton_config(scene: &Scene) -> NewtonConfig {
         }
         LinearSolverKind::Lu => NewtonConfig::default(),
     };
-    let base = NewtonConfig {
-        linear_solver: LinearSolverConfig {
-            condense: s.condense,
-            ..base.linear_solver
-        },
-        ..base
-    };
+    base.linear_solver.condense = s.condense;
     NewtonConfig {
         residual_abs: s.residual_tolerance,
         increment_abs: s.increment_tolerance,
