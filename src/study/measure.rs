@@ -20,9 +20,12 @@ pub struct Run {
     pub tangent: Vec<f64>,
     /// Small-strain modulus of a uniaxial protocol (Pa): see [`small_strain_modulus`].
     pub e2_modulus: Option<f64>,
-    /// With cells: the homeostatic plateau of p = tr(P)/3 (Pa), see [`homeostasis_readings`].
+    /// With cells: the homeostatic plateau of p = tr(P)/3 (Pa), see [`homeostasis_readings`];
+    /// for a run whose cells are disrupted before its end, the homeostatic tension p_h before
+    /// the disruption ([`homeostatic_tension_before`]).
     pub plateau: Option<f64>,
-    /// With cells: the first time p reaches 90 % of the plateau (s).
+    /// With cells: the first time p reaches 90 % of the plateau (s; for a disrupted run, of p_h,
+    /// before the disruption).
     pub t90: Option<f64>,
     /// With cells disrupted before the end (`effects.cells.disrupt_time`, experiment E5): the
     /// residual fraction p(end)/p_h (1), see [`residual_fraction`]. Absent from runs recorded
@@ -152,11 +155,26 @@ pub fn measure(scene: Scene, scene_dir: &Path) -> Result<Run, StudyError> {
     let p = sim.stress()?;
     let tangent = sim.tangent()?;
     let solve_seconds = t1.elapsed().as_secs_f64();
-    let (plateau, t90) = if cells {
-        let (plateau, t90) = homeostasis_readings(&times, &means);
-        (Some(plateau), t90)
-    } else {
-        (None, None)
+    // A run whose cells are disrupted before its end decays after the disruption: its
+    // homeostatic tension is p_h, the one it held before, and t90 the time it took to build it.
+    let disrupted = disrupt.filter(|&d| times.last().is_some_and(|&end| end > d));
+    let (plateau, t90) = match (cells, disrupted) {
+        (true, Some(d)) => {
+            let p_h = homeostatic_tension_before(&times, &means, d);
+            let t90 = p_h.and_then(|ph| {
+                times
+                    .iter()
+                    .zip(&means)
+                    .find(|(t, v)| **t <= d && **v >= 0.9 * ph)
+                    .map(|(t, _)| *t)
+            });
+            (p_h, t90)
+        }
+        (true, None) => {
+            let (plateau, t90) = homeostasis_readings(&times, &means);
+            (Some(plateau), t90)
+        }
+        (false, _) => (None, None),
     };
     let usage = process_usage();
     let c = sim.counters();

@@ -223,6 +223,15 @@ time_step = 1.0
         .residual_fraction
         .expect("a run disrupted before its end has a residual fraction");
     assert!(r.abs() < 1e-6, "p(end)/p_h = {r}");
+    // Its plateau is the tension held before the disruption, built before it, not the mean of
+    // the decayed tail (≈ 0 here).
+    let p_h = held.plateau.expect("the tension before the disruption");
+    let p_end = (held.p[0] + held.p[4] + held.p[8]) / 3.0;
+    assert!(
+        p_h > 0.0 && p_h > 1e3 * p_end.abs(),
+        "p_h {p_h}, p(end) {p_end}"
+    );
+    assert!(held.t90.is_some_and(|t| t <= 10.0), "{:?}", held.t90);
     // Not disrupted before the end: no fraction.
     let mut never = scene;
     never.protocol = homeostat::scene::Protocol::Hold { duration: 10.0 };
