@@ -267,11 +267,6 @@ impl SolveReport {
             self.inertia = r.inertia;
         }
     }
-
-    /// Negative eigenvalues of [`Self::inertia`], if known.
-    pub fn negative_eigenvalues(&self) -> Option<usize> {
-        self.inertia.map(|(_, negative, _)| negative)
-    }
 }
 
 /// Why a path solve failed. The state is left at the last converged point (`lambda_reached`).

@@ -71,12 +71,15 @@ pub fn homeostasis_readings(t: &[f64], p: &[f64]) -> (f64, Option<f64>) {
     let n = p.len();
     let tail = ((n as f64 * 0.8).floor() as usize).min(n.saturating_sub(1));
     let plateau = p[tail..].iter().sum::<f64>() / (n - tail).max(1) as f64;
-    let t90 = t
-        .iter()
+    (plateau, time_to_90_percent(t, p, plateau, f64::INFINITY))
+}
+
+/// The first sample time up to `until` (s) at which p reaches 90 % of `level` (Pa).
+fn time_to_90_percent(t: &[f64], p: &[f64], level: f64, until: f64) -> Option<f64> {
+    t.iter()
         .zip(p)
-        .find(|(_, v)| **v >= 0.9 * plateau)
-        .map(|(t, _)| *t);
-    (plateau, t90)
+        .find(|(t, v)| **t <= until && **v >= 0.9 * level)
+        .map(|(t, _)| *t)
 }
 
 /// The homeostatic tension p_h (Pa) of a run whose cells are disrupted at `disrupt` (s): the
@@ -161,14 +164,10 @@ pub fn measure(scene: Scene, scene_dir: &Path) -> Result<Run, StudyError> {
     let (plateau, t90) = match (cells, disrupted) {
         (true, Some(d)) => {
             let p_h = homeostatic_tension_before(&times, &means, d);
-            let t90 = p_h.and_then(|ph| {
-                times
-                    .iter()
-                    .zip(&means)
-                    .find(|(t, v)| **t <= d && **v >= 0.9 * ph)
-                    .map(|(t, _)| *t)
-            });
-            (p_h, t90)
+            (
+                p_h,
+                p_h.and_then(|ph| time_to_90_percent(&times, &means, ph, d)),
+            )
         }
         (true, None) => {
             let (plateau, t90) = homeostasis_readings(&times, &means);
