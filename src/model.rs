@@ -531,6 +531,19 @@ pub fn random_geometry(
             )
         })
         .collect();
+    nearest_neighbour_geometry(nodes, box_lengths, neighbours)
+}
+
+/// A periodic network on given `nodes` (in the box `box_lengths`, µm): each node joined to its
+/// `neighbours` nearest periodic neighbours (ties by index; duplicates merged). Used by
+/// [`random_geometry`], and to rewire a generated network's nodes (benchmarks that separate
+/// the cost of a network's connectivity from that of its node positions).
+pub fn nearest_neighbour_geometry(
+    nodes: Vec<Vector3<f64>>,
+    box_lengths: Vector3<f64>,
+    neighbours: usize,
+) -> RveGeometry {
+    let num_nodes = nodes.len();
     let spacing = (box_lengths.x * box_lengths.y * box_lengths.z / num_nodes.max(1) as f64).cbrt();
     let search = crate::search::PeriodicSearch::at_rest(box_lengths, 1.5 * spacing, &nodes);
     let max_reach = box_lengths.norm();
