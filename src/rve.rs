@@ -37,7 +37,7 @@ use crate::model::{
 use crate::newton::{NonlinearProblem, ProblemError};
 use crate::rotation;
 use crate::search::PeriodicSearch;
-use crate::state::{decode_frame, EffectState, RveState, StateError};
+use crate::state::{decode_frame, EffectState, RveState, StateError, StepIncrement};
 use crate::structure::BeamState;
 
 /// The step being solved (the problem's memory between `begin_step` and the iterations).
@@ -49,6 +49,24 @@ pub(crate) struct StepWork {
     pub(crate) effect_error: Option<ProblemError>,
     /// Path parameter at the end of the step.
     pub(crate) lambda: f64,
+    /// The nodes and F at the start of the step (before the predictor), for the step's
+    /// increment once it converges.
+    pub(crate) start: Option<(BeamState, Matrix3<f64>)>,
+}
+
+/// How a step's first iterate is made (docs/MODEL.md §4, "Predictor"; scene key
+/// `solver.predictor`: `"extrapolated"` or `"affine"`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Predictor {
+    /// Keep the fluctuation w = x − F·X of the step's start: x = x₀ + ΔF·X, rotations kept.
+    Affine,
+    /// The affine predictor plus the last converged step's change of the fluctuation and of the
+    /// rotations, scaled to this step (by Δt/Δt_last with the drag; in quasi-static mode by
+    /// the projection of ΔF on ΔF_last), kept only if its residual is smaller than the affine
+    /// predictor's.
+    #[default]
+    Extrapolated,
 }
 
 /// A [`TangentChain`] carried through the steps of a path, with dF/dF_T of the path's start.
@@ -73,7 +91,16 @@ pub struct WorkspaceCounters {
     pub search_updates: u64,
     /// Wall time in building and updating the spatial search (s).
     pub search_seconds: f64,
+    /// Steps whose extrapolated predictor was tried ([`Predictor::Extrapolated`]: the last
+    /// step moved something), and those where it was kept (its residual was the smaller).
+    pub predictor_trials: u64,
+    /// See `predictor_trials`.
+    pub predictor_extrapolations: u64,
 }
+
+/// Largest factor the extrapolating predictor scales the last step's increment by: a step
+/// much longer than the last is predicted as at most this many of it.
+const MAX_EXTRAPOLATION: f64 = 4.0;
 
 /// Wall time one effect's hooks took (s), summed over the solver steps since the RVE was built
 /// (workspace counters: not part of the state, not restored).
@@ -125,6 +152,7 @@ pub struct Rve {
     counters: WorkspaceCounters,
     /// Per effect, in effect order.
     effect_seconds: Vec<EffectSeconds>,
+    predictor: Predictor,
 }
 
 impl Rve {
@@ -183,6 +211,7 @@ impl Rve {
             chain: None,
             counters: WorkspaceCounters::default(),
             effect_seconds,
+            predictor: Predictor::default(),
         };
         let reference = rve.reference_state();
         rve.sync_pattern(&reference)
@@ -221,7 +250,65 @@ impl Rve {
             seed: self.seed,
             counters: Default::default(),
             effects: self.initial_effects.clone(),
+            last_increment: None,
         }
+    }
+
+    /// How steps make their first iterate (default [`Predictor::Extrapolated`]).
+    pub fn set_predictor(&mut self, predictor: Predictor) {
+        self.predictor = predictor;
+    }
+
+    /// The predictor in use.
+    pub fn predictor(&self) -> Predictor {
+        self.predictor
+    }
+
+    /// The extrapolating predictor ([`Predictor::Extrapolated`]) on `state`, which holds the
+    /// affine predictor of a step of ΔF = `df` over `dt` (s) ending at `lambda1`: adds the last
+    /// step's change of the fluctuation and of the rotations, scaled to this step, and keeps
+    /// it only if it lowers ‖r‖. Two residual evaluations when the last step moved something
+    /// and its scale applies (same kind of step: both with or both without the drag);
+    /// nothing otherwise (a step at rest, the first step).
+    fn extrapolate(&mut self, state: &mut RveState, df: Matrix3<f64>, dt: f64, lambda1: f64) {
+        let Some(inc) = state.last_increment.take() else {
+            return;
+        };
+        let scale = if dt > 0.0 && inc.dt > 0.0 {
+            dt / inc.dt
+        } else if dt == 0.0 && inc.dt == 0.0 && inc.df.norm_squared() > 0.0 {
+            df.dot(&inc.df) / inc.df.norm_squared()
+        } else {
+            0.0
+        };
+        if scale > 0.0 && scale.is_finite() && !inc.is_zero() {
+            let scale = scale.min(MAX_EXTRAPOLATION);
+            self.counters.predictor_trials += 1;
+            let mut r = vec![0.0; self.num_nodes() * 6];
+            let norm = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if NonlinearProblem::evaluate(self, state, lambda1, &mut r, None).is_ok() {
+                let affine_norm = norm(&r);
+                let affine = state.nodes.clone();
+                for ((x, q), (dw, dq)) in state
+                    .nodes
+                    .positions
+                    .iter_mut()
+                    .zip(state.nodes.triads.iter_mut())
+                    .zip(inc.dw.iter().zip(&inc.dq))
+                {
+                    *x += dw * scale;
+                    *q = dq.powf(scale) * *q;
+                }
+                let kept = NonlinearProblem::evaluate(self, state, lambda1, &mut r, None).is_ok()
+                    && norm(&r) < affine_norm;
+                if kept {
+                    self.counters.predictor_extrapolations += 1;
+                } else {
+                    state.nodes = affine;
+                }
+            }
+        }
+        state.last_increment = Some(inc);
     }
 
     /// The tangent's sparsity pattern.
@@ -683,6 +770,7 @@ impl NonlinearProblem for Rve {
         if let Err(e) = self.sync_pattern(state) {
             self.step.effect_error.get_or_insert(e);
         }
+        self.step.start = Some((state.nodes.clone(), state.f));
         state.time += dt;
         // Affine predictor: keep the fluctuation w = x − F·X (of the warm start if one is set
         // for this whole-path step, else of the step start).
@@ -714,6 +802,10 @@ impl NonlinearProblem for Rve {
                     .zip(&self.model.reference_positions)
                 {
                     *x += df * xr;
+                }
+                state.f = f1;
+                if self.predictor == Predictor::Extrapolated {
+                    self.extrapolate(state, df, dt, lambda1);
                 }
             }
         }
@@ -755,6 +847,28 @@ impl NonlinearProblem for Rve {
         self.effects = effects;
         if result.is_ok() && self.on_protocol_grid(self.step.lambda) {
             state.converged_steps += 1;
+        }
+        if result.is_ok() {
+            state.last_increment = self.step.start.take().map(|(start, f0)| {
+                let x0 = &self.model.reference_positions;
+                StepIncrement {
+                    dw: (0..x0.len())
+                        .map(|i| {
+                            (state.nodes.positions[i] - state.f * x0[i])
+                                - (start.positions[i] - f0 * x0[i])
+                        })
+                        .collect(),
+                    dq: state
+                        .nodes
+                        .triads
+                        .iter()
+                        .zip(&start.triads)
+                        .map(|(q1, q0)| q1 * q0.inverse())
+                        .collect(),
+                    df: state.f - f0,
+                    dt: self.step.info.dt,
+                }
+            });
         }
         result
     }

@@ -257,6 +257,10 @@ pub struct SolverConfig {
     /// [`crate::linear_solver::LinearSolverConfig::condense`]). Default false: measured, it
     /// saves 17 % of a step at 60–100 µm and nothing at 150 µm (docs/BENCHMARKS.md).
     pub condense: bool,
+    /// The steps' first iterate: `"extrapolated"` (default: the last step's change of the
+    /// fluctuation and rotations, scaled to the step, kept when it lowers the residual) or
+    /// `"affine"` (the fluctuation of the step's start) ([`crate::rve::Predictor`]).
+    pub predictor: crate::rve::Predictor,
     /// Mixed (stress) control: tolerances and outer iterations.
     pub mixed: MixedControlConfig,
 }
@@ -274,6 +278,7 @@ impl Default for SolverConfig {
             krylov_tolerance: crate::linear_solver::KrylovConfig::default().tolerance,
             factorization_reuse: 0.0,
             condense: false,
+            predictor: crate::rve::Predictor::default(),
             mixed: MixedControlConfig::default(),
         }
     }

@@ -335,8 +335,9 @@ impl Simulation {
             elements_per_fiber: scene.rve.elements_per_fiber,
         };
         let effects = scene.build_effects()?;
-        let rve = Rve::new(geometry, section, disc, effects, scene.rve.seed)
+        let mut rve = Rve::new(geometry, section, disc, effects, scene.rve.seed)
             .map_err(|e| SimulationError::Invalid(format!("rve: {e}")))?;
+        rve.set_predictor(scene.solver.predictor);
         let solver = RveSolver::new(rve, newton_config(&scene));
         Ok(Self {
             scene,

@@ -20,7 +20,7 @@ use crate::structure::BeamState;
 /// Magic bytes of an encoded state.
 pub const STATE_MAGIC: &[u8; 8] = b"HSTSTATE";
 /// Version of the encoding.
-pub const STATE_VERSION: u32 = 3;
+pub const STATE_VERSION: u32 = 4;
 
 /// The persistent state of one effect: any serialisable value (bonds, rest lengths, counters).
 /// Implemented for every `Clone + Debug + PartialEq + Serialize` type; the effect that owns it
@@ -132,6 +132,31 @@ pub struct RveState {
     pub counters: Counters,
     /// One state per effect, in the RVE's effect order.
     pub effects: Vec<Box<dyn EffectState>>,
+    /// What the last converged step changed, for the extrapolating predictor of the next
+    /// (docs/MODEL.md §4); `None` before the first step. Part of the state so that a step
+    /// from a restored state (a rollback, a checkpoint) starts from the same predictor.
+    pub last_increment: Option<StepIncrement>,
+}
+
+/// The change of the nodal unknowns over one converged step (see [`RveState::last_increment`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepIncrement {
+    /// Change of each node's fluctuation w = x − F·X (µm).
+    pub dw: Vec<Vector3<f64>>,
+    /// Each node's rotation over the step: q₁ = Δq·q₀.
+    pub dq: Vec<UnitQuaternion<f64>>,
+    /// The step's change of F.
+    pub df: Matrix3<f64>,
+    /// The step's length (s; 0 in quasi-static mode).
+    pub dt: f64,
+}
+
+impl StepIncrement {
+    /// Whether nothing moved (a step at rest): then it predicts nothing.
+    pub fn is_zero(&self) -> bool {
+        self.dw.iter().all(|w| *w == Vector3::zeros())
+            && self.dq.iter().all(|q| *q == UnitQuaternion::identity())
+    }
 }
 
 /// The encoded form of a state, before the RVE decodes the effects' parts and validates it.
@@ -148,6 +173,17 @@ pub(crate) struct StateWire {
     pub(crate) counters: Counters,
     /// (effect name, its encoded state).
     pub(crate) effects: Vec<(String, Vec<u8>)>,
+    /// [`RveState::last_increment`]: Δw, Δq (w, i, j, k), ΔF, Δt.
+    pub(crate) last_increment: Option<IncrementWire>,
+}
+
+/// The encoded form of a [`StepIncrement`].
+#[derive(serde::Serialize, serde::Deserialize)]
+pub(crate) struct IncrementWire {
+    dw: Vec<[f64; 3]>,
+    dq: Vec<[f64; 4]>,
+    df: [f64; 9],
+    dt: f64,
 }
 
 /// Why state bytes were refused.
@@ -233,6 +269,12 @@ impl RveState {
             seed: self.seed,
             counters: self.counters.clone(),
             effects,
+            last_increment: self.last_increment.as_ref().map(|inc| IncrementWire {
+                dw: inc.dw.iter().map(|x| [x.x, x.y, x.z]).collect(),
+                dq: inc.dq.iter().map(|q| [q.w, q.i, q.j, q.k]).collect(),
+                df: std::array::from_fn(|k| inc.df[k]),
+                dt: inc.dt,
+            }),
         };
         let payload = postcard::to_allocvec(&wire).map_err(|e| e.to_string())?;
         let mut out = Vec::with_capacity(36 + payload.len());
@@ -340,15 +382,39 @@ impl StateWire {
             }
             positions.push(x);
         }
-        let mut triads = Vec::with_capacity(num_nodes);
-        for (i, q) in self.triads.iter().enumerate() {
-            let quat = nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]);
-            let norm = quat.norm();
-            if !(norm.is_finite() && (norm - 1.0).abs() <= 1e-6) {
-                return bad(format!("triad of node {i} has norm {norm}"));
+        let triads = unit_quaternions(&self.triads, "triad")?;
+        let last_increment = match self.last_increment {
+            None => None,
+            Some(w) => {
+                if w.dw.len() != num_nodes || w.dq.len() != num_nodes {
+                    return bad(format!(
+                        "last increment of {} displacements and {} rotations for {num_nodes} nodes",
+                        w.dw.len(),
+                        w.dq.len()
+                    ));
+                }
+                let dw: Vec<Vector3<f64>> =
+                    w.dw.iter()
+                        .map(|p| Vector3::new(p[0], p[1], p[2]))
+                        .collect();
+                if let Some(i) = dw
+                    .iter()
+                    .position(|x| !(x.iter().all(|v| v.is_finite()) && x.norm() <= position_bound))
+                {
+                    return bad(format!("last increment of node {i}: {:?}", dw[i]));
+                }
+                let df = Matrix3::from_iterator(w.df.iter().copied());
+                if !(df.iter().all(|v| v.is_finite()) && w.dt.is_finite() && w.dt >= 0.0) {
+                    return bad(format!("last increment: ΔF {df:?}, Δt {}", w.dt));
+                }
+                Some(StepIncrement {
+                    dw,
+                    dq: unit_quaternions(&w.dq, "last rotation increment")?,
+                    df,
+                    dt: w.dt,
+                })
             }
-            triads.push(UnitQuaternion::new_unchecked(quat));
-        }
+        };
         Ok(RveState {
             nodes: BeamState { positions, triads },
             f,
@@ -358,6 +424,25 @@ impl StateWire {
             seed: self.seed,
             counters: self.counters,
             effects,
+            last_increment,
         })
     }
+}
+
+/// Unit quaternions from (w, i, j, k), each of norm 1 to 10⁻⁶; `what` names them in the error.
+fn unit_quaternions(q: &[[f64; 4]], what: &str) -> Result<Vec<UnitQuaternion<f64>>, StateError> {
+    q.iter()
+        .enumerate()
+        .map(|(i, q)| {
+            let quat = nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]);
+            let norm = quat.norm();
+            if norm.is_finite() && (norm - 1.0).abs() <= 1e-6 {
+                Ok(UnitQuaternion::new_unchecked(quat))
+            } else {
+                Err(StateError::Invalid(format!(
+                    "{what} of node {i} has norm {norm}"
+                )))
+            }
+        })
+        .collect()
 }

@@ -452,3 +452,80 @@ fn condensation_reaches_the_linear_solver_and_keeps_the_answer() {
         "{plain} vs {condensed}"
     );
 }
+
+/// The extrapolating predictor (docs/MODEL.md §4) changes only where Newton starts: on a smooth
+/// ramp, with the drag and quasi-statically (load steps), it reaches the affine predictor's
+/// stress to the Newton tolerance in fewer iterations; a step at rest tries nothing.
+#[test]
+fn the_extrapolating_predictor_keeps_the_answer_and_saves_newton_iterations() {
+    use homeostat::rve::Predictor;
+    let g = model::random_geometry(220, Vector3::new(40.0, 40.0, 40.0), 3, 5);
+    let run = |drag: bool, predictor: Predictor| {
+        let drag = if drag {
+            "[effects.drag]\nviscosity = 6.9e-4\n"
+        } else {
+            ""
+        };
+        let text = format!(
+            "{drag}[protocol]\nkind = \"uniaxial_strain\"\naxis = 3\nstrain = 0.012\n\
+             duration = 6.0\n[solver]\ntime_step = 1.0\n"
+        );
+        let mut scene = scene(&text);
+        scene.solver.predictor = predictor;
+        let mut sim = Simulation::new(scene, &g).unwrap();
+        let report = sim.advance(6.0).unwrap();
+        let c = sim.solver.rve.workspace_counters();
+        (
+            sim.stress().unwrap(),
+            report.newton_iterations,
+            c.predictor_extrapolations,
+        )
+    };
+    for drag in [true, false] {
+        let (p_affine, its_affine, kept_affine) = run(drag, Predictor::Affine);
+        let (p, its, kept) = run(drag, Predictor::Extrapolated);
+        assert_eq!(kept_affine, 0);
+        assert!(
+            kept >= 3,
+            "drag {drag}: extrapolation kept in {kept} of 5 steps"
+        );
+        assert!(
+            (p - p_affine).amax() <= 1e-8 * p_affine.amax(),
+            "drag {drag}: {p} vs {p_affine}"
+        );
+        assert!(
+            its < its_affine,
+            "drag {drag}: {its} Newton iterations against {its_affine} with the affine predictor"
+        );
+    }
+    // A reversal (three steps up, three down, through the host's interface): at the turn the
+    // last increment points the wrong way, its residual is larger, and the affine predictor is
+    // kept; the path ends where the affine predictor's does.
+    let reversal = |predictor: Predictor| {
+        let mut scene = scene("[effects.drag]\nviscosity = 6.9e-4\n");
+        scene.solver.predictor = predictor;
+        let mut sim = Simulation::new(scene, &g).unwrap();
+        for k in [1.0, 2.0, 3.0, 2.0, 1.0, 0.0] {
+            let mut f = Matrix3::identity();
+            f[(2, 2)] += 0.004 * k;
+            f[(0, 1)] += 0.002 * k;
+            sim.advance_under(&f, 1.0).unwrap();
+        }
+        (sim.stress().unwrap(), sim.solver.rve.workspace_counters())
+    };
+    let (p_affine, _) = reversal(Predictor::Affine);
+    let (p, c) = reversal(Predictor::Extrapolated);
+    assert!(
+        c.predictor_extrapolations < c.predictor_trials,
+        "the turn is not extrapolated: {c:?}"
+    );
+    assert!(
+        (p - p_affine).amax() <= 1e-8 * p_affine.amax(),
+        "{p} vs {p_affine}"
+    );
+    // At rest nothing moves, so nothing is extrapolated: each step is one residual evaluation.
+    let mut sim = Simulation::new(scene("[effects.drag]\nviscosity = 6.9e-4\n"), &g).unwrap();
+    let report = sim.advance(1.0).unwrap();
+    assert_eq!(report.newton_iterations, 0);
+    assert_eq!(sim.solver.rve.workspace_counters().predictor_trials, 0);
+}

@@ -1,0 +1,200 @@
+//! What a time step of the RVE costs against what changed in it (issue #12, item 7), on
+//! generated networks at 1.5 mg/ml (seed 1), measured the same way at every box size:
+//! - **rest**: F = I held from the stress-free state in the overdamped `default` scene (nothing
+//!   happens: one residual evaluation is the floor);
+//! - **strain**: the same scene, F₃₃ raised by 0.2 % per 1-s step (a smooth ramp);
+//! - **cells**: the `homeostasis` scene at 0.5·10⁶ cells/ml (the count rounded up), F = I
+//!   held, after the step in which the adhesions form: each step, the forces of every focal
+//!   adhesion (65 per cell) change as the stress fibers contract, bind and let go.
+//!
+//! For each: the median wall time of a step, the Newton iterations, numeric factorisations and
+//! GMRES iterations per step, and the ratio of the step's wall time to **one Cholesky
+//! factorisation of the same matrix** (½(K+Kᵀ) of the last step's system matrix, stiffness +
+//! drag/Δt; no condition estimate; the median of three), measured in the same process so
+//! that the ratio holds on a loaded machine. The issue's reference: a step should cost less
+//! than one factorisation on average. Peak memory (RSS) of the process at the end.
+//!
+//! ```text
+//! cargo build --release --example step_cost
+//! RAYON_NUM_THREADS=1 target/release/examples/step_cost --edges 40,100 --steps 5
+//! ```
+
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use nalgebra::Matrix3;
+
+use homeostat::linear_solver::{Factorization, LinearSolver, LinearSolverConfig};
+use homeostat::model::RveGeometry;
+use homeostat::network::{self, GeneratorConfig};
+use homeostat::newton::{NewtonConfig, NonlinearProblem};
+use homeostat::scene::{Protocol, Scene};
+use homeostat::simulation::Simulation;
+
+#[derive(Parser)]
+struct Args {
+    /// Box edges (µm).
+    #[arg(long, value_delimiter = ',', default_value = "40,100")]
+    edges: Vec<f64>,
+    /// Steps timed per kind (medians over them).
+    #[arg(long, default_value_t = 5)]
+    steps: usize,
+    /// Kinds to run (rest, strain, cells).
+    #[arg(long, value_delimiter = ',', default_value = "rest,strain,cells")]
+    kinds: Vec<String>,
+}
+
+/// What one kind of step cost, per step.
+struct Cost {
+    wall: Vec<f64>,
+    newton: Vec<u64>,
+    factorizations: Vec<usize>,
+    krylov: Vec<usize>,
+    /// One Cholesky factorisation of the last step's matrix (s).
+    cholesky: f64,
+    /// Focal adhesions at the end (cells).
+    adhesions: f64,
+}
+
+fn median<T: Copy + PartialOrd>(v: &[T]) -> T {
+    let mut v = v.to_vec();
+    v.sort_by(|a, b| a.partial_cmp(b).expect("comparable"));
+    v[v.len() / 2]
+}
+
+fn scene(name: &str, edge: f64) -> Result<Scene> {
+    let mut s = Scene::preset(name).with_context(|| format!("no preset {name}"))?;
+    s.rve.edge_length = edge;
+    s.rve.concentration = 1.5;
+    s.rve.seed = 1;
+    s.output.plots = false;
+    if let Some(cells) = s.effects.get_mut("cells") {
+        cells.insert("density".into(), toml::Value::Float(5e5));
+    }
+    if let Protocol::Hold { duration } = &mut s.protocol {
+        *duration = 1e6;
+    }
+    s.validate()?;
+    Ok(s)
+}
+
+/// Times `steps` steps of `f_of(k)` over 1 s each, after `warm_up` untimed ones.
+fn time_steps(
+    sim: &mut Simulation,
+    warm_up: usize,
+    steps: usize,
+    f_of: impl Fn(usize) -> Matrix3<f64>,
+) -> Result<Cost> {
+    for k in 0..warm_up {
+        sim.advance_under(&f_of(k), 1.0)?;
+    }
+    let mut cost = Cost {
+        wall: Vec::new(),
+        newton: Vec::new(),
+        factorizations: Vec::new(),
+        krylov: Vec::new(),
+        cholesky: f64::NAN,
+        adhesions: f64::NAN,
+    };
+    for k in warm_up..warm_up + steps {
+        let before = sim.solver.linear_solver_counters();
+        let t0 = Instant::now();
+        let report = sim.advance_under(&f_of(k), 1.0)?;
+        cost.wall.push(t0.elapsed().as_secs_f64());
+        let after = sim.solver.linear_solver_counters();
+        cost.newton.push(report.newton_iterations);
+        cost.factorizations
+            .push(after.factor_count - before.factor_count);
+        cost.krylov
+            .push(after.krylov_iterations - before.krylov_iterations);
+    }
+    cost.cholesky = cholesky_seconds(sim)?;
+    cost.adhesions = sim
+        .effect_outputs()
+        .iter()
+        .find(|(n, _)| n == "cells.focal_adhesions")
+        .map_or(f64::NAN, |(_, v)| *v);
+    Ok(cost)
+}
+
+/// One Cholesky factorisation of ½(K+Kᵀ), K the system matrix of the last step at its
+/// converged state (the median of three, s).
+fn cholesky_seconds(sim: &mut Simulation) -> Result<f64> {
+    let state = sim.solver.state.clone();
+    let rve = &mut sim.solver.rve;
+    let n = rve.num_nodes() * 6;
+    let mut r = vec![0.0; n];
+    let mut k = vec![0.0; rve.block_pattern().nnz()];
+    rve.evaluate(&state, 1.0, &mut r, Some(&mut k))?;
+    let mut ls = LinearSolver::new(LinearSolverConfig {
+        factorization: Factorization::Cholesky,
+        krylov: None,
+        min_rcond: None,
+        reuse: None,
+        condense: false,
+        ..NewtonConfig::network().linear_solver
+    });
+    let pattern = rve.block_pattern();
+    ls.analyze(pattern.symbolic())?;
+    let mut times = Vec::new();
+    for _ in 0..3 {
+        let t0 = Instant::now();
+        ls.factor(pattern.matrix(&k))?;
+        times.push(t0.elapsed().as_secs_f64());
+    }
+    Ok(median(&times))
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    anyhow::ensure!(args.steps > 0, "--steps must be at least 1");
+    println!("| box | nodes | DOFs | step | median wall (s) | Newton its | factorisations | GMRES its | one Cholesky factorisation (s) | wall / Cholesky | FAs |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for &edge in &args.edges {
+        let (net, _) = network::generate(&GeneratorConfig::cube(1.5, edge, 1), None)?;
+        let geometry = RveGeometry::from_network(&net);
+        for kind in &args.kinds {
+            let (mut sim, warm_up, ramp) = match kind.as_str() {
+                "rest" => (Simulation::new(scene("default", edge)?, &geometry)?, 0, 0.0),
+                "strain" => (
+                    Simulation::new(scene("default", edge)?, &geometry)?,
+                    1,
+                    0.002,
+                ),
+                // Adhesions form in the second step: time from the third on.
+                "cells" => (
+                    Simulation::new(scene("homeostasis", edge)?, &geometry)?,
+                    2,
+                    0.0,
+                ),
+                other => anyhow::bail!("unknown kind {other} (rest, strain, cells)"),
+            };
+            let dofs = sim.solver.rve.block_pattern().num_dofs();
+            let cost = time_steps(&mut sim, warm_up, args.steps, |k| {
+                let mut f = Matrix3::identity();
+                f[(2, 2)] += ramp * (k + 1) as f64;
+                f
+            })?;
+            let wall = median(&cost.wall);
+            println!(
+                "| {edge} µm | {} | {dofs} | {kind} | {wall:.4} | {} | {} | {} | {:.4} | {:.3} | {} |",
+                net.nodes.len(),
+                median(&cost.newton),
+                median(&cost.factorizations),
+                median(&cost.krylov),
+                cost.cholesky,
+                wall / cost.cholesky,
+                if cost.adhesions.is_nan() {
+                    "–".to_string()
+                } else {
+                    format!("{}", cost.adhesions)
+                }
+            );
+        }
+    }
+    if let Some((_, peak_mb)) = homeostat::study::measure::process_usage() {
+        println!("\npeak RSS of the process: {peak_mb:.0} MB");
+    }
+    Ok(())
+}
