@@ -12,6 +12,7 @@
 //! relative errors against the reference value's means; [`report`] writes the CSV, the
 //! Markdown table and the error-vs-cost plot.
 
+pub mod displacement;
 pub mod knob;
 pub mod measure;
 pub mod report;
@@ -21,6 +22,7 @@ use serde::{Deserialize, Serialize};
 use crate::scene::Scene;
 use crate::simulation::SimulationError;
 
+pub use displacement::{displacement_profile, RadialBin};
 pub use knob::{Knob, NAMED};
 pub use measure::{
     homeostasis_readings, homeostatic_tension_before, measure, residual_fraction,
@@ -182,8 +184,8 @@ impl Study {
     }
 }
 
-/// Mean, sample standard deviation (NaN for one sample) of scalars.
-fn mean_std(x: &[f64]) -> (f64, f64) {
+/// Mean and sample standard deviation (NaN for one sample) of scalars.
+pub fn mean_std(x: &[f64]) -> (f64, f64) {
     let n = x.len() as f64;
     let mean = x.iter().sum::<f64>() / n;
     let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);

@@ -156,11 +156,12 @@ fn one_cell_pulling_one_fiber_follows_the_spring_in_series_model() {
 }
 
 /// A small random network with one cell near a face, so that some adhesions reach across it.
-fn network() -> RveGeometry {
+pub(super) fn network() -> RveGeometry {
     model::random_geometry(220, Vector3::new(40.0, 40.0, 40.0), 3, 5)
 }
 
-const CELLS: &str = r#"
+/// One cell near the face x = 0 of [`network`], with small adhesions (also the CLI's test).
+pub(super) const CELLS: &str = r#"
 [effects.drag]
 viscosity = 6.9e-4
 [effects.cells]
@@ -534,4 +535,69 @@ fn cells_need_the_drag_and_impossible_placements_are_refused_with_the_numbers() 
     .unwrap_err()
     .to_string();
     assert!(err.contains("effects.cells.density"), "{err}");
+}
+
+/// The E6 profile (docs/VALIDATION.md) measures what it says: the cells' centres are the
+/// effect's points, an affinely deformed RVE has no fluctuation, and every shell's count and
+/// mean |u| equal a brute-force recomputation over the 27 periodic images of the cell.
+#[test]
+fn the_displacement_profile_bins_the_fiber_nodes_around_the_pulling_cell() {
+    use homeostat::study::displacement::{cell_centres, displacement_profile, fiber_displacements};
+    let g = network();
+    let mut sim = Simulation::new(scene(CELLS), &g).unwrap();
+    let rve = &sim.solver.rve;
+    assert_eq!(
+        cell_centres(rve, &sim.solver.state),
+        vec![Vector3::new(4.0, 20.0, 20.0)]
+    );
+    // An affine state: F applied to every reference position.
+    let mut affine = sim.solver.state.clone();
+    affine.f = Matrix3::new(1.02, 0.01, 0.0, 0.0, 0.99, 0.0, 0.0, 0.0, 1.0);
+    for (x, x0) in affine
+        .nodes
+        .positions
+        .iter_mut()
+        .zip(&rve.model.reference_positions)
+    {
+        *x = affine.f * x0;
+    }
+    let (_, w) = fiber_displacements(rve, &affine);
+    assert_eq!(w.len(), rve.model.num_fiber_nodes);
+    assert!(w.iter().all(|w| w.norm() < 1e-12));
+
+    sim.advance(5.0).unwrap();
+    let (rve, state) = (&sim.solver.rve, &sim.solver.state);
+    let bins = displacement_profile(rve, state, 2.5).unwrap();
+    let centre = state.nodes.positions[rve.num_nodes() - 1];
+    assert_eq!(cell_centres(rve, state), vec![centre]);
+    let l = rve.model.box_lengths;
+    let mut count = vec![0usize; bins.len()];
+    let mut sum = vec![0.0; bins.len()];
+    for i in 0..rve.model.num_fiber_nodes {
+        let x0 = rve.model.reference_positions[i];
+        let mut r = f64::INFINITY;
+        for a in -1..=1 {
+            for b in -1..=1 {
+                for c in -1..=1 {
+                    let image =
+                        centre + Vector3::new(a as f64 * l.x, b as f64 * l.y, c as f64 * l.z);
+                    // Reference positions of interior nodes may lie outside the box: wrap first.
+                    let x = x0.zip_map(&l, |v, l| v - (v / l).floor() * l);
+                    r = r.min((x - image).norm());
+                }
+            }
+        }
+        let k = (r / 2.5) as usize;
+        count[k] += 1;
+        sum[k] += (state.nodes.positions[i] - x0).norm();
+    }
+    assert!(bins.iter().map(|b| b.nodes).sum::<usize>() == rve.model.num_fiber_nodes);
+    let moved = bins.iter().filter(|b| b.nodes > 0 && b.mean > 1e-3).count();
+    assert!(moved > 3, "the cell's pull moves the fibers: {bins:?}");
+    for (k, b) in bins.iter().enumerate() {
+        assert_eq!(b.nodes, count[k], "shell {k}");
+        if count[k] > 0 {
+            assert!((b.mean - sum[k] / count[k] as f64).abs() <= 1e-12 * (1.0 + b.mean));
+        }
+    }
 }

@@ -11,7 +11,14 @@ use homeostat::output::csv::read_csv;
 use nalgebra::Vector3;
 
 fn write_network(dir: &Path) {
-    let g = model::random_geometry(40, Vector3::new(12.0, 12.0, 12.0), 4, 11);
+    write_geometry(
+        dir,
+        &model::random_geometry(40, Vector3::new(12.0, 12.0, 12.0), 4, 11),
+    );
+}
+
+/// Writes `g` as the network file `net.json` in `dir`.
+fn write_geometry(dir: &Path, g: &model::RveGeometry) {
     let net = Network {
         box_size: [g.box_lengths.x, g.box_lengths.y, g.box_lengths.z],
         nodes: g.nodes.iter().map(|x| [x.x, x.y, x.z]).collect(),
@@ -90,6 +97,10 @@ fn a_run_writes_series_plots_snapshots_and_a_checkpoint() {
     ] {
         assert!(out.join(f).is_file(), "missing {f}");
     }
+    assert!(
+        !out.join("displacement_profile.csv").exists(),
+        "no cells, no displacement profile"
+    );
     let png = std::fs::read(out.join("stress_strain.png")).unwrap();
     assert_eq!(&png[..4], b"\x89PNG");
     // Snapshots: initial, steps 2 (vtk_every) and the final one.
@@ -429,4 +440,49 @@ fn a_forced_run_that_fails_or_is_killed_leaves_the_completed_run_intact() {
         .filter(|n| n.contains("homeostat-"))
         .collect();
     assert!(left.is_empty(), "{left:?}");
+}
+
+/// A run with cells ends with the E6 profile: every fiber node (network nodes and one interior
+/// node per quadratic fiber) in one shell, and the cell's pull has moved some of them.
+#[test]
+fn a_run_with_cells_writes_the_displacement_profile_around_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = super::cells::network();
+    write_geometry(dir.path(), &g);
+    let scene = dir.path().join("cells.toml");
+    let text = format!(
+        "[rve]\nnetwork_file = \"net.json\"\n[output]\nplots = false\n{}",
+        super::cells::CELLS
+    );
+    std::fs::write(&scene, text).unwrap();
+    let out = dir.path().join("out");
+    let r = homeostat(&[
+        "run",
+        scene.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("matrix displacement around the cells"),
+        "{stderr}"
+    );
+    let text = std::fs::read_to_string(out.join("displacement_profile.csv")).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next(),
+        Some("r_lo_um,r_hi_um,nodes,mean_u_um,max_u_um")
+    );
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    let nodes: f64 = rows.iter().map(|r| r[2]).sum();
+    assert_eq!(nodes as usize, g.nodes.len() + g.fibers.len());
+    assert!(rows.iter().any(|r| r[2] > 0.0 && r[3] > 1e-3), "{text}");
+    assert!(
+        rows.windows(2).all(|w| w[1][0] == w[0][1]),
+        "contiguous shells"
+    );
 }

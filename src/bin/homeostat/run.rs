@@ -52,6 +52,8 @@ pub struct Args {
 
 const CHECKPOINT: &str = "checkpoint.bin";
 const SERIES: &str = "series.csv";
+/// The E6 profile a run with cells writes at its end.
+const DISPLACEMENT_PROFILE: &str = "displacement_profile.csv";
 
 fn row(sim: &Simulation, newton: u64, cuts: u64, start: Instant) -> anyhow::Result<SeriesRow> {
     let p = sim.stress()?;
@@ -371,6 +373,11 @@ fn run_in(args: &Args, scene: &Scene, dir: &Path) -> anyhow::Result<Outcome> {
     csv.flush()?;
     snapshot(&sim, dir, &mut pvds)?;
     sim.checkpoint()?.write(&dir.join(CHECKPOINT))?;
+    let profile = if sim.solver.rve.effect("cells").is_some() {
+        Some(displacement_profile(&sim, dir)?)
+    } else {
+        None
+    };
     if scene.output.plots {
         let rows = homeostat::output::csv::read_csv(dir.join(SERIES))?;
         plot::stress_vs_time(dir.join("stress_time.png"), &rows, &[])?;
@@ -411,6 +418,9 @@ fn run_in(args: &Args, scene: &Scene, dir: &Path) -> anyhow::Result<Outcome> {
     if let Some(line) = inertia_line(inertia, sim.solver.rve.is_quasi_static()) {
         eprintln!("  {line}");
     }
+    if let Some(line) = profile {
+        eprintln!("  {line}");
+    }
     let effects = effect_cost_line(&sim);
     if !effects.is_empty() {
         eprintln!("  of which effects: {effects}");
@@ -419,6 +429,37 @@ fn run_in(args: &Args, scene: &Scene, dir: &Path) -> anyhow::Result<Outcome> {
         Some(e) => Outcome::Failed(e.into(), sim.time()),
         None if interrupted.load(Ordering::SeqCst) => Outcome::Interrupted(sim.time()),
         None => Outcome::Completed,
+    })
+}
+
+/// The matrix displacement around the cells at the end of the run (experiment E6, docs/
+/// VALIDATION.md): the fiber nodes' |u| in 2-µm shells around the nearest cell centre, written
+/// to `displacement_profile.csv`; returns the line that sums it up.
+fn displacement_profile(sim: &Simulation, dir: &Path) -> anyhow::Result<String> {
+    let bins = homeostat::study::displacement_profile(&sim.solver.rve, &sim.solver.state, 2.0)?;
+    let mut text = String::from("r_lo_um,r_hi_um,nodes,mean_u_um,max_u_um\n");
+    for b in &bins {
+        text.push_str(&format!(
+            "{},{},{},{:.6e},{:.6e}\n",
+            b.r_lo, b.r_hi, b.nodes, b.mean, b.max
+        ));
+    }
+    std::fs::write(dir.join(DISPLACEMENT_PROFILE), text)?;
+    let largest = bins
+        .iter()
+        .map(|b| b.max)
+        .filter(|u| u.is_finite())
+        .fold(0.0, f64::max);
+    let peak = bins
+        .iter()
+        .filter(|b| b.nodes > 0)
+        .max_by(|a, b| a.mean.total_cmp(&b.mean));
+    Ok(match peak {
+        Some(p) => format!(
+            "matrix displacement around the cells: mean |u| up to {:.2} µm (at {}–{} µm from the nearest centre), largest {largest:.2} µm ({DISPLACEMENT_PROFILE})",
+            p.mean, p.r_lo, p.r_hi
+        ),
+        None => format!("matrix displacement around the cells: no fiber nodes ({DISPLACEMENT_PROFILE})"),
     })
 }
 
