@@ -7,7 +7,8 @@
 //!   held, after the step in which the adhesions form: each step, the forces of every focal
 //!   adhesion (65 per cell) change as the stress fibers contract, bind and let go.
 //!
-//! For each: the median wall time of a step, the Newton iterations, numeric factorisations and
+//! For each: the median wall time of a step (and each step's, the first of `rest` including the
+//! symbolic analysis of the pattern), the Newton iterations, numeric factorisations and
 //! GMRES iterations per step, and the ratio of the step's wall time to **one Cholesky
 //! factorisation of the same matrix** (½(K+Kᵀ) of the last step's system matrix, stiffness +
 //! drag/Δt; no condition estimate; the median of three), measured in the same process so
@@ -43,6 +44,13 @@ struct Args {
     /// Kinds to run (rest, strain, cells).
     #[arg(long, value_delimiter = ',', default_value = "rest,strain,cells")]
     kinds: Vec<String>,
+    /// `solver.factorization_reuse`: extra GMRES work a kept factorisation may cost before it
+    /// is replaced, in factorisations (0: a factorisation at every Newton iteration).
+    #[arg(long, default_value_t = 0.0)]
+    reuse: f64,
+    /// `solver.factorization_reuse_across_steps`: keep it from one time step to the next.
+    #[arg(long)]
+    across_steps: bool,
 }
 
 /// What one kind of step cost, per step.
@@ -63,8 +71,10 @@ fn median<T: Copy + PartialOrd>(v: &[T]) -> T {
     v[v.len() / 2]
 }
 
-fn scene(name: &str, edge: f64) -> Result<Scene> {
+fn scene(name: &str, edge: f64, args: &Args) -> Result<Scene> {
     let mut s = Scene::preset(name).with_context(|| format!("no preset {name}"))?;
+    s.solver.factorization_reuse = args.reuse;
+    s.solver.factorization_reuse_across_steps = args.across_steps;
     s.rve.edge_length = edge;
     s.rve.concentration = 1.5;
     s.rve.seed = 1;
@@ -149,22 +159,30 @@ fn cholesky_seconds(sim: &mut Simulation) -> Result<f64> {
 fn main() -> Result<()> {
     let args = Args::parse();
     anyhow::ensure!(args.steps > 0, "--steps must be at least 1");
-    println!("| box | nodes | DOFs | step | median wall (s) | Newton its | factorisations | GMRES its | one Cholesky factorisation (s) | wall / Cholesky | FAs |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!(
+        "factorisation reuse budget {} (0: a factorisation per Newton iteration), across steps: {}\n",
+        args.reuse, args.across_steps
+    );
+    println!("| box | nodes | DOFs | step | median wall (s) | each step's wall (s) | Newton its | factorisations | GMRES its | one Cholesky factorisation (s) | wall / Cholesky | FAs |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for &edge in &args.edges {
         let (net, _) = network::generate(&GeneratorConfig::cube(1.5, edge, 1), None)?;
         let geometry = RveGeometry::from_network(&net);
         for kind in &args.kinds {
             let (mut sim, warm_up, ramp) = match kind.as_str() {
-                "rest" => (Simulation::new(scene("default", edge)?, &geometry)?, 0, 0.0),
+                "rest" => (
+                    Simulation::new(scene("default", edge, &args)?, &geometry)?,
+                    0,
+                    0.0,
+                ),
                 "strain" => (
-                    Simulation::new(scene("default", edge)?, &geometry)?,
+                    Simulation::new(scene("default", edge, &args)?, &geometry)?,
                     1,
                     0.002,
                 ),
                 // Adhesions form in the second step: time from the third on.
                 "cells" => (
-                    Simulation::new(scene("homeostasis", edge)?, &geometry)?,
+                    Simulation::new(scene("homeostasis", edge, &args)?, &geometry)?,
                     2,
                     0.0,
                 ),
@@ -178,8 +196,13 @@ fn main() -> Result<()> {
             })?;
             let wall = median(&cost.wall);
             println!(
-                "| {edge} µm | {} | {dofs} | {kind} | {wall:.4} | {} | {} | {} | {:.4} | {:.3} | {} |",
+                "| {edge} µm | {} | {dofs} | {kind} | {wall:.4} | {} | {} | {} | {} | {:.4} | {:.3} | {} |",
                 net.nodes.len(),
+                cost.wall
+                    .iter()
+                    .map(|w| format!("{w:.4}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
                 median(&cost.newton),
                 median(&cost.factorizations),
                 median(&cost.krylov),

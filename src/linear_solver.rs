@@ -132,6 +132,13 @@ pub struct ReuseConfig {
     /// GMRES iterations per right-hand side with a stale factorisation; a solve that needs more
     /// refactorises and starts again.
     pub max_stale_iterations: usize,
+    /// Keep the factorisation from one path solve to the next ([`crate::newton::NewtonSolver`]:
+    /// across time steps) when the next starts from the state the last one ended at; otherwise
+    /// each solve starts with a fresh factorisation. The answer is the same to the Newton
+    /// tolerance either way (GMRES solves against the current matrix), but its last bits then
+    /// depend on the solves before, not only on the state the solve starts from.
+    #[serde(default)]
+    pub across_solves: bool,
 }
 
 impl Default for ReuseConfig {
@@ -139,6 +146,7 @@ impl Default for ReuseConfig {
         Self {
             budget: 1.0,
             max_stale_iterations: 100,
+            across_solves: false,
         }
     }
 }
@@ -3337,6 +3345,7 @@ mod tests {
             reuse: Some(ReuseConfig {
                 budget: 1.0,
                 max_stale_iterations: 2,
+                across_solves: false,
             }),
             ..condensed(gmres_cfg(Factorization::Ldlt))
         };
@@ -3371,6 +3380,7 @@ mod tests {
                 reuse: Some(ReuseConfig {
                     budget,
                     max_stale_iterations: 100,
+                    across_solves: false,
                 }),
                 ..gmres_cfg(Factorization::Ldlt)
             };

@@ -60,6 +60,13 @@ pub trait NonlinearProblem {
 
     /// Applies the increment `du` (one value per unknown) to `state`.
     fn apply_increment(&self, state: &mut Self::State, du: &[f64]);
+
+    /// A hash of `state` that tells whether a solve starts where the last one ended, for
+    /// [`crate::linear_solver::ReuseConfig::across_solves`]; `None` (the default) never keeps a
+    /// factorisation from one solve to the next.
+    fn fingerprint(&self, _state: &Self::State) -> Option<u64> {
+        None
+    }
 }
 
 /// An error raised by a problem's evaluation (e.g. an element inverted beyond repair).
@@ -306,6 +313,8 @@ pub struct NewtonSolver {
     linear: LinearSolver,
     /// Id of the pattern the linear solver was analysed for.
     analysed_for: Option<u64>,
+    /// [`NonlinearProblem::fingerprint`] of the state the last successful solve ended at.
+    ended_at: Option<u64>,
     residual: Vec<f64>,
     trial_residual: Vec<f64>,
     tangent: Vec<f64>,
@@ -346,6 +355,7 @@ impl NewtonSolver {
             config,
             linear,
             analysed_for: None,
+            ended_at: None,
             residual: Vec::new(),
             trial_residual: Vec::new(),
             tangent: Vec::new(),
@@ -389,13 +399,29 @@ impl NewtonSolver {
         lambda_end: f64,
     ) -> Result<SolveReport, NewtonError> {
         self.prepare(problem)?;
-        // Every solve starts from a fresh factorisation, so that its result depends on the state
-        // it starts from and not on the solves before it (a state restored by an FMU host then
-        // continues bit for bit); reuse works within the solve's iterations and steps.
-        self.linear.discard_factorization();
+        // By default every solve starts from a fresh factorisation, so that its result depends
+        // on the state it starts from and not on the solves before it (a state restored by an
+        // FMU host then continues bit for bit); reuse works within the solve's iterations and
+        // steps. Across solves only when asked, and only from the state the last one ended at.
+        let across = self
+            .config
+            .linear_solver
+            .reuse
+            .is_some_and(|r| r.across_solves);
+        let continues = across && {
+            let start = problem.fingerprint(state);
+            start.is_some() && start == self.ended_at
+        };
+        if !continues {
+            self.linear.discard_factorization();
+        }
+        self.ended_at = None;
         let before = self.linear.counters().clone();
         let mut report = SolveReport::default();
         let result = self.solve_path_inner(problem, state, lambda_start, lambda_end, &mut report);
+        if across && result.is_ok() {
+            self.ended_at = problem.fingerprint(state);
+        }
         let after = self.linear.counters();
         let count = |r: &mut SolveReport| {
             r.factorizations = after.factor_count - before.factor_count;

@@ -926,6 +926,33 @@ impl NonlinearProblem for Rve {
             }
         }
     }
+
+    /// The nodes, F and the event clock. Time and the pipeline's step count are left out (the
+    /// pipeline sets them after a solve), and so are the effects' states: a factorisation kept
+    /// across solves is only a preconditioner (GMRES solves against the current matrix), so
+    /// what the hash leaves out can change the bits of an answer, never its accuracy.
+    fn fingerprint(&self, state: &RveState) -> Option<u64> {
+        use std::hash::{Hash, Hasher};
+        let mut h = std::hash::DefaultHasher::new();
+        let numbers = state
+            .nodes
+            .positions
+            .iter()
+            .flat_map(|p| p.iter().copied())
+            .chain(
+                state
+                    .nodes
+                    .triads
+                    .iter()
+                    .flat_map(|q| q.coords.iter().copied()),
+            )
+            .chain(state.f.iter().copied());
+        for x in numbers {
+            x.to_bits().hash(&mut h);
+        }
+        state.converged_steps.hash(&mut h);
+        Some(h.finish())
+    }
 }
 
 /// F at λ on the path from `f0` to `f1`: rotation along the geodesic, stretch linearly (see

@@ -252,6 +252,12 @@ pub struct SolverConfig {
     /// replaced, in factorisations (dimensionless, ≥ 0; 0: a factorisation at every Newton
     /// iteration; [`crate::linear_solver::ReuseConfig`]). Default 0.
     pub factorization_reuse: f64,
+    /// `ldlt_gmres` with `factorization_reuse` > 0: keep the factorisation from one internal
+    /// time step to the next (when a step starts where the last one ended), under the same
+    /// budget ([`crate::linear_solver::ReuseConfig::across_solves`]). The answer is the same to
+    /// the Newton tolerance; its last bits then depend on the steps before, so a step repeated
+    /// from a restored state may differ from the first attempt in them. Default false.
+    pub factorization_reuse_across_steps: bool,
     /// `ldlt_gmres` and `lu`: condense the fiber-interior nodes out of every linear system
     /// before the factorisation and recover them after (exact;
     /// [`crate::linear_solver::LinearSolverConfig::condense`]). Default false: measured, it
@@ -277,6 +283,7 @@ impl Default for SolverConfig {
             linear_solver: LinearSolverKind::LdltGmres,
             krylov_tolerance: crate::linear_solver::KrylovConfig::default().tolerance,
             factorization_reuse: 0.0,
+            factorization_reuse_across_steps: false,
             condense: false,
             predictor: crate::rve::Predictor::default(),
             mixed: MixedControlConfig::default(),
@@ -1245,6 +1252,12 @@ impl Scene {
                     "must be a finite number ≥ 0 (extra GMRES work in factorisations; 0: refactorise every Newton iteration), got {}",
                     s.factorization_reuse
                 ),
+            ));
+        }
+        if s.factorization_reuse_across_steps && s.factorization_reuse == 0.0 {
+            return Err(Problem::at(
+                vec![key("solver"), key("factorization_reuse_across_steps")],
+                "needs solver.factorization_reuse > 0 (the extra GMRES work a kept factorisation may cost); with 0 every Newton iteration factorises".to_string(),
             ));
         }
         at_least_one(

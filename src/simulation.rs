@@ -301,6 +301,7 @@ pub fn newton_config(scene: &Scene) -> NewtonConfig {
             if s.factorization_reuse > 0.0 {
                 c.linear_solver.reuse = Some(ReuseConfig {
                     budget: s.factorization_reuse,
+                    across_solves: s.factorization_reuse_across_steps,
                     ..ReuseConfig::default()
                 });
             }

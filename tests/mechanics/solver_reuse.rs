@@ -137,3 +137,77 @@ fn a_solve_with_reuse_depends_only_on_the_state_it_starts_from() {
     t.advance(&stretch(0.008), 4.0, 1.0).unwrap();
     assert_eq!(t.state.nodes, state.nodes);
 }
+
+fn across_steps(budget: f64) -> NewtonConfig {
+    let mut c = config(Some(budget));
+    if let Some(r) = c.linear_solver.reuse.as_mut() {
+        r.across_solves = true;
+    }
+    c
+}
+
+/// Internal steps of 1 s each, as the pipeline takes them: one solve per step.
+fn one_solve_per_second(s: &mut RveSolver, e: f64, duration: f64) -> (usize, usize) {
+    let (mut iterations, mut factorizations) = (0, 0);
+    let start = s.state.f[(2, 2)] - 1.0;
+    let n = duration as usize;
+    for k in 1..=n {
+        let ek = start + (e - start) * k as f64 / n as f64;
+        let r = s.advance(&stretch(ek), 1.0, 1.0).unwrap().newton;
+        iterations += r.iterations;
+        factorizations += r.factorizations;
+    }
+    (iterations, factorizations)
+}
+
+#[test]
+fn a_factorisation_kept_across_steps_changes_no_result_beyond_the_newton_tolerance() {
+    let g = network();
+    let mut plain = solver(&g, water(), config(None));
+    let mut per_step = solver(&g, water(), config(Some(1.0)));
+    let mut across = solver(&g, water(), across_steps(1.0));
+    let (mut fact_per_step, mut fact_across) = (0, 0);
+    for (k, &(e, duration)) in PROTOCOL.iter().enumerate() {
+        one_solve_per_second(&mut plain, e, duration);
+        fact_per_step += one_solve_per_second(&mut per_step, e, duration).1;
+        fact_across += one_solve_per_second(&mut across, e, duration).1;
+        let (pa, pb) = (plain.stress().unwrap(), across.stress().unwrap());
+        assert!(rel(&pa, &pb) < 1e-7, "call {k}: P {pa} vs {pb}");
+        let dx = largest_position_difference(&plain, &across);
+        assert!(dx < 1e-7, "call {k}: positions differ by {dx:e} µm");
+    }
+    // Per-step reuse factorises at least once in each of the 20 steps; kept across steps, the
+    // first iteration of a step can use the last step's factorisation.
+    assert!(fact_per_step >= 20);
+    assert!(
+        fact_across < fact_per_step,
+        "keeping the factorisation across steps saved none: {fact_across} vs {fact_per_step}"
+    );
+    let (ta, tb) = (plain.tangent().unwrap(), across.tangent().unwrap());
+    let d = (ta - tb).amax() / ta.amax();
+    assert!(d < 1e-6, "tangents differ by {d:.3e}");
+}
+
+#[test]
+fn a_step_from_a_restored_state_does_not_use_the_factorisation_of_another_state() {
+    let g = network();
+    let mut s = solver(&g, water(), across_steps(1.0));
+    one_solve_per_second(&mut s, 0.004, 4.0);
+    let saved = s.state.clone();
+    s.advance(&stretch(0.005), 1.0, 1.0).unwrap();
+    s.advance(&stretch(0.006), 1.0, 1.0).unwrap();
+    // Rolled back to `saved`, which is not where the last solve ended: the step factorises
+    // afresh, so it gives the bits of a new solver started from `saved`.
+    s.state = saved.clone();
+    let again = s.advance(&stretch(0.005), 1.0, 1.0).unwrap().newton;
+    let mut t = solver(&g, water(), across_steps(1.0));
+    t.state = saved;
+    let fresh = t.advance(&stretch(0.005), 1.0, 1.0).unwrap().newton;
+    assert_eq!(s.state.nodes, t.state.nodes);
+    assert_eq!(s.stress().unwrap(), t.stress().unwrap());
+    assert_eq!(
+        (again.iterations, again.factorizations),
+        (fresh.iterations, fresh.factorizations)
+    );
+    assert!(fresh.factorizations >= 1);
+}

@@ -417,6 +417,12 @@ fn out_of_range_values() {
         );
     }
     assert_error(
+        "[solver]\nfactorization_reuse_across_steps = true\n",
+        2,
+        "solver.factorization_reuse_across_steps",
+        "needs solver.factorization_reuse > 0",
+    );
+    assert_error(
         "[rve]\nanneal_moves_per_node = 0\n",
         2,
         "rve.anneal_moves_per_node",
