@@ -407,8 +407,9 @@ fn krylov_tolerance_reaches_the_linear_solver() {
     assert_eq!(tol(&scene), 1e-4);
 }
 
-/// `solver.factorization_reuse` reaches the linear solver as its reuse budget; 0 (the
-/// default) is a factorisation per Newton iteration.
+/// `solver.factorization_reuse` reaches the linear solver as its reuse budget (0, the default,
+/// is a factorisation per Newton iteration), and `solver.factorization_reuse_across_steps` as
+/// whether the budget runs on from one step to the next.
 #[test]
 fn factorization_reuse_reaches_the_linear_solver() {
     use homeostat::simulation::newton_config;
@@ -418,6 +419,21 @@ fn factorization_reuse_reaches_the_linear_solver() {
     assert_eq!(
         newton_config(&scene).linear_solver.reuse.map(|r| r.budget),
         Some(2.0)
+    );
+    assert_eq!(
+        newton_config(&scene)
+            .linear_solver
+            .reuse
+            .map(|r| r.across_solves),
+        Some(false)
+    );
+    scene.solver.factorization_reuse_across_steps = true;
+    assert_eq!(
+        newton_config(&scene)
+            .linear_solver
+            .reuse
+            .map(|r| r.across_solves),
+        Some(true)
     );
 }
 
