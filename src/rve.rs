@@ -285,7 +285,7 @@ impl Rve {
             let scale = scale.min(MAX_EXTRAPOLATION);
             self.counters.predictor_trials += 1;
             let mut r = vec![0.0; self.num_nodes() * 6];
-            let norm = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let norm = crate::newton::norm;
             if NonlinearProblem::evaluate(self, state, lambda1, &mut r, None).is_ok() {
                 let affine_norm = norm(&r);
                 let affine = state.nodes.clone();
@@ -770,7 +770,10 @@ impl NonlinearProblem for Rve {
         if let Err(e) = self.sync_pattern(state) {
             self.step.effect_error.get_or_insert(e);
         }
-        self.step.start = Some((state.nodes.clone(), state.f));
+        // Only the extrapolating predictor reads the step's increment: an affine scene neither
+        // copies the nodes nor carries the increment in its state.
+        self.step.start =
+            (self.predictor == Predictor::Extrapolated).then(|| (state.nodes.clone(), state.f));
         state.time += dt;
         // Affine predictor: keep the fluctuation w = x − F·X (of the warm start if one is set
         // for this whole-path step, else of the step start).

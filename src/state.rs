@@ -133,8 +133,9 @@ pub struct RveState {
     /// One state per effect, in the RVE's effect order.
     pub effects: Vec<Box<dyn EffectState>>,
     /// What the last converged step changed, for the extrapolating predictor of the next
-    /// (docs/MODEL.md §4); `None` before the first step. Part of the state so that a step
-    /// from a restored state (a rollback, a checkpoint) starts from the same predictor.
+    /// (docs/MODEL.md §4); `None` before the first step and with the affine predictor. Part of
+    /// the state so that a step from a restored state (a rollback, a checkpoint) starts from the
+    /// same predictor.
     pub last_increment: Option<StepIncrement>,
 }
 
