@@ -15,6 +15,9 @@
 //! that the ratio holds on a loaded machine. The issue's reference: a step should cost less
 //! than one factorisation on average. Peak memory (RSS) of the process at the end.
 //!
+//! With `--residuals`, each timed step's time split (assembly, numeric factorisation, condition
+//! estimate, solves) and Newton history (‖r‖, ‖Δu‖, line-search α per iteration) go to stderr.
+//!
 //! ```text
 //! cargo build --release --example step_cost
 //! RAYON_NUM_THREADS=1 target/release/examples/step_cost --edges 40,100 --steps 5
@@ -51,6 +54,12 @@ struct Args {
     /// `solver.factorization_reuse_across_steps`: keep it from one time step to the next.
     #[arg(long)]
     across_steps: bool,
+    /// `NewtonConfig::keep_factorization_below` (default: the network solver's).
+    #[arg(long)]
+    keep_below: Option<f64>,
+    /// Print every timed step's Newton history (‖r‖ before each solve, ‖Δu‖, line-search α).
+    #[arg(long)]
+    residuals: bool,
 }
 
 /// What one kind of step cost, per step.
@@ -94,8 +103,14 @@ fn time_steps(
     sim: &mut Simulation,
     warm_up: usize,
     steps: usize,
+    residuals: bool,
+    keep_below: Option<f64>,
     f_of: impl Fn(usize) -> Matrix3<f64>,
 ) -> Result<Cost> {
+    sim.solver.newton_config().log_iterations = residuals;
+    if let Some(k) = keep_below {
+        sim.solver.newton_config().keep_factorization_below = k;
+    }
     for k in 0..warm_up {
         sim.advance_under(&f_of(k), 1.0)?;
     }
@@ -109,9 +124,32 @@ fn time_steps(
     };
     for k in warm_up..warm_up + steps {
         let before = sim.solver.linear_solver_counters();
+        let c0 = sim.counters().clone();
         let t0 = Instant::now();
         let report = sim.advance_under(&f_of(k), 1.0)?;
         cost.wall.push(t0.elapsed().as_secs_f64());
+        if residuals {
+            let l1 = sim.solver.linear_solver_counters();
+            let c1 = sim.counters();
+            eprintln!(
+                "step {k}: assembly {:.3} s, factorisations {:.3} s (in the linear solver {:.3} s, the condition estimate {:.3} s of it; taking the matrix {:.3} s), solves {:.3} s (linear solver {:.3} s, {} solves), wall {:.3} s",
+                c1.assembly_seconds - c0.assembly_seconds,
+                c1.factor_seconds - c0.factor_seconds,
+                l1.factor_seconds - before.factor_seconds,
+                l1.condition_seconds - before.condition_seconds,
+                l1.matrix_seconds - before.matrix_seconds,
+                c1.solve_seconds - c0.solve_seconds,
+                l1.solve_seconds - before.solve_seconds,
+                l1.solve_count - before.solve_count,
+                cost.wall.last().expect("pushed")
+            );
+        }
+        for r in &report.newton_log {
+            eprintln!(
+                "step {k} iteration {}: |r| {:.3e}, |du| {:.3e}, alpha {}",
+                r.iteration, r.residual_norm, r.increment_norm, r.alpha
+            );
+        }
         let after = sim.solver.linear_solver_counters();
         cost.newton.push(report.newton_iterations);
         cost.factorizations
@@ -189,11 +227,18 @@ fn main() -> Result<()> {
                 other => anyhow::bail!("unknown kind {other} (rest, strain, cells)"),
             };
             let dofs = sim.solver.rve.block_pattern().num_dofs();
-            let cost = time_steps(&mut sim, warm_up, args.steps, |k| {
-                let mut f = Matrix3::identity();
-                f[(2, 2)] += ramp * (k + 1) as f64;
-                f
-            })?;
+            let cost = time_steps(
+                &mut sim,
+                warm_up,
+                args.steps,
+                args.residuals,
+                args.keep_below,
+                |k| {
+                    let mut f = Matrix3::identity();
+                    f[(2, 2)] += ramp * (k + 1) as f64;
+                    f
+                },
+            )?;
             let wall = median(&cost.wall);
             println!(
                 "| {edge} µm | {} | {dofs} | {kind} | {wall:.4} | {} | {} | {} | {} | {:.4} | {:.3} | {} |",

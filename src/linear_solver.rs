@@ -382,12 +382,15 @@ pub struct LinearSolverCounters {
     pub factor_seconds: f64,
     /// Time of the condition estimates alone (included in `factor_seconds`), s.
     pub condition_seconds: f64,
+    /// Condition estimates run ([`LinearSolver::set_condition_estimate`]).
+    pub condition_estimates: usize,
     /// Right-hand-side columns solved.
     pub solve_count: usize,
     /// Time in the solves, s.
     pub solve_seconds: f64,
     /// Last reciprocal condition estimate 1/(‖Â‖₁‖Â⁻¹‖₁) of the equilibrated matrix (see
-    /// [`LinearSolverConfig::min_rcond`]), if computed.
+    /// [`LinearSolverConfig::min_rcond`]), of the last factorisation that ran it
+    /// ([`LinearSolver::set_condition_estimate`]), if any did.
     pub last_rcond: Option<f64>,
     /// Total GMRES iterations (with [`LinearSolverConfig::krylov`]).
     pub krylov_iterations: usize,
@@ -680,6 +683,9 @@ pub struct LinearSolver {
     inertia: Option<(usize, usize, usize)>,
     reuse: ReuseTracker,
     counters: LinearSolverCounters,
+    /// Whether factorisations run the condition estimate of
+    /// [`LinearSolverConfig::min_rcond`] ([`LinearSolver::set_condition_estimate`]).
+    estimate_condition: bool,
 }
 
 /// The bookkeeping of [`ReuseConfig`].
@@ -752,7 +758,20 @@ impl LinearSolver {
             inertia: None,
             reuse: ReuseTracker::default(),
             counters: LinearSolverCounters::default(),
+            estimate_condition: true,
         }
+    }
+
+    /// Whether the factorisations that follow run the condition estimate of
+    /// [`LinearSolverConfig::min_rcond`] (on by default; without `min_rcond`, never). The
+    /// estimate costs about five triangular solves, a third of an LDLᵀ factorisation at
+    /// 10⁵ unknowns: [`crate::newton::NewtonSolver`] runs it on the first factorisation of each
+    /// step and skips it on the later iterations of the step, whose matrices lie within a
+    /// Newton increment of the checked one and whose solves are checked anyway (GMRES's
+    /// true residual, Newton's residual test). Pivot and inertia tests run on every
+    /// factorisation.
+    pub fn set_condition_estimate(&mut self, on: bool) {
+        self.estimate_condition = on;
     }
 
     /// Whether solves are with ½(K+Kᵀ) (LLᵀ/LDLᵀ without Krylov) rather than with K.
@@ -1080,11 +1099,37 @@ impl LinearSolver {
         &mut self,
         a: SparseColMatRef<'_, usize, f64>,
     ) -> Result<bool, LinearSolverError> {
+        self.update_with(a, false)
+    }
+
+    /// New matrix values solved by GMRES preconditioned by the held factorisation, whatever
+    /// [`LinearSolverConfig::reuse`] says (counted as a reused factorisation); without a held
+    /// factorisation, they are factorised. The caller's rule: the matrix is known to be close
+    /// to the factorised one (a Newton iterate near the last). A stale solve that does not
+    /// converge within [`ReuseConfig::max_stale_iterations`] (or the Krylov cap) still
+    /// refactorises. Returns whether it factorised. On error no factorisation is held.
+    pub fn update_keeping_factorization(
+        &mut self,
+        a: SparseColMatRef<'_, usize, f64>,
+    ) -> Result<bool, LinearSolverError> {
+        self.update_with(a, true)
+    }
+
+    fn update_with(
+        &mut self,
+        a: SparseColMatRef<'_, usize, f64>,
+        keep: bool,
+    ) -> Result<bool, LinearSolverError> {
         if let Err(e) = self.set_matrix(a) {
             self.factored = false;
             return Err(e);
         }
-        if self.refactor_pays() {
+        let refactor = if keep {
+            !self.factored
+        } else {
+            self.refactor_pays()
+        };
+        if refactor {
             self.refactor()?;
             Ok(true)
         } else {
@@ -1407,7 +1452,7 @@ impl LinearSolver {
             }
         }
         // Numerical singularity test by the 1-norm condition estimate (the only one for LU).
-        if let Some(min_rcond) = cfg.min_rcond {
+        if let Some(min_rcond) = cfg.min_rcond.filter(|_| self.estimate_condition) {
             let tc = Instant::now();
             let (norm1, root_scale) = match &an.kernel {
                 Kernel::Symmetric { s, .. } => s.equilibrated_norm1(),
@@ -1420,6 +1465,7 @@ impl LinearSolver {
                 0.0
             };
             self.counters.condition_seconds += tc.elapsed().as_secs_f64();
+            self.counters.condition_estimates += 1;
             self.counters.last_rcond = Some(rcond);
             if rcond < min_rcond || rcond.is_nan() {
                 return Err(singular(null_dof, SingularReason::IllConditioned { rcond }));

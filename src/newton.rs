@@ -80,7 +80,10 @@ pub struct ProblemError(pub String);
 pub struct NewtonConfig {
     /// Converged when ‖r‖ ≤ max(`residual_abs`, `residual_rel`·‖r₀‖), r₀ the residual at the start
     /// of the step (pN and pN·µm mixed), and the last increment is small. A step whose start
-    /// (the predictor) already has ‖r₀‖ ≤ `residual_abs` is accepted without an iteration.
+    /// (the predictor) already has ‖r₀‖ ≤ `residual_abs` is accepted without an iteration. At
+    /// the round-off floor (‖r‖ within 10⁴ of that tolerance but above it, as in networks of
+    /// 10⁵–10⁶ unknowns) a step is accepted once the Newton correction of the current iterate
+    /// is below the increment tolerance (docs/MODEL.md §4).
     pub residual_abs: f64,
     /// See `residual_abs`.
     pub residual_rel: f64,
@@ -116,6 +119,15 @@ pub struct NewtonConfig {
     /// stress fibers letting go — give increments of tens of µm along soft modes that the
     /// residual test alone would accept; ∞ disables the cap.
     pub max_increment: f64,
+    /// Newton iterations whose last increment ‖Δu‖ is at most this fraction of the step's first
+    /// one keep the factorisation held from an earlier iteration of the step and solve by GMRES
+    /// on the current tangent preconditioned by it (dimensionless; 0: a factorisation at every
+    /// iteration, unless [`LinearSolverConfig::reuse`] says otherwise). Near convergence the
+    /// tangent moves with the iterate, by about that fraction of what it moved in the step's
+    /// first iteration, and a few GMRES iterations replace a factorisation. The answer is exact
+    /// to the Newton tolerance (GMRES solves against the current tangent); needs a Krylov
+    /// linear solver, ignored otherwise.
+    pub keep_factorization_below: f64,
     /// Sparse linear solver settings.
     pub linear_solver: LinearSolverConfig,
     /// Keep a record of every iteration in the report.
@@ -145,6 +157,7 @@ impl Default for NewtonConfig {
             growth: 1.5,
             divergence_factor: 1e6,
             max_increment: f64::INFINITY,
+            keep_factorization_below: 0.0,
             // LU of the consistent (non-symmetric) tangent: exact Newton steps and no
             // breakdown on indefinite or nearly singular symmetric parts (the roll-up's symmetric
             // part is singular at the half circle). Fine for small structures; networks use
@@ -179,6 +192,13 @@ impl NewtonConfig {
             // step cuts (GMRES stalls after the long increments) without it, 24 iterations and
             // no cut with it.
             max_increment: 1.0,
+            // Measured (`examples/step_cost`, 1.5 mg/ml): iterations whose increment fell
+            // below 5 % of the step's first keep the factorisation for a few more GMRES
+            // iterations; a 0.2 %-strain step then takes 2–3 factorisations for its 4–5
+            // iterations (245 µm: 2 instead of 3 at 1 %, 88 s instead of 115 s), a cells step at
+            // 100 µm 3 for 6; at 40–150 µm 10⁻³, 10⁻² and 5·10⁻² cost within 5 % of each other
+            // (docs/BENCHMARKS.md).
+            keep_factorization_below: 5e-2,
             // A monotone line search on ‖r‖ (the full step is kept when it does not raise ‖r‖;
             // else halvings until ‖r‖ falls, and the full step only if none does). Measured on
             // the step where a cell's 65 adhesions form in a 40 µm RVE under a small lateral
@@ -194,7 +214,7 @@ impl NewtonConfig {
 }
 
 /// One Newton iteration, as logged.
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct IterationRecord {
     /// Path parameter of the step being solved.
     pub lambda: f64,
@@ -585,6 +605,8 @@ impl NewtonSolver {
         let mut last_alpha = 0.0;
         let mut last_residual = f64::INFINITY;
         let mut have_tangent_at_state = false;
+        let mut first_increment = f64::NAN;
+        let keeps = cfg.keep_factorization_below > 0.0 && cfg.linear_solver.krylov.is_some();
         let cancelled = || {
             cfg.cancel
                 .as_ref()
@@ -688,7 +710,20 @@ impl NewtonSolver {
             // Newton direction.
             let t0 = Instant::now();
             let pattern = problem.pattern();
-            if let Err(e) = self.linear.update(pattern.matrix(&self.tangent)) {
+            // The condition estimate on the step's first factorisation only (see
+            // `LinearSolver::set_condition_estimate`).
+            self.linear.set_condition_estimate(iteration == 0);
+            let keep = keeps
+                && iteration > 0
+                && last_increment <= cfg.keep_factorization_below * first_increment;
+            let updated = if keep {
+                self.linear
+                    .update_keeping_factorization(pattern.matrix(&self.tangent))
+            } else {
+                self.linear.update(pattern.matrix(&self.tangent))
+            };
+            self.linear.set_condition_estimate(true);
+            if let Err(e) = updated {
                 report.factor_seconds += t0.elapsed().as_secs_f64();
                 return StepOutcome::Failed {
                     residual_norm: rn,
@@ -714,6 +749,18 @@ impl NewtonSolver {
                 return StepOutcome::Failed {
                     residual_norm: rn,
                     reason: "non-finite Newton increment".into(),
+                };
+            }
+            // Converged at the round-off floor: the Newton correction of this iterate is below
+            // the increment tolerance while the residual lies within 10⁴ of its tolerance. The
+            // floor grows with the number of unknowns (‖r‖ ≈ 5·10⁻⁷ pN at 1.16·10⁶ DOFs, above
+            // tol_r = 10⁻⁸), and there the residual no longer falls: taking the correction
+            // would only start a line search through round-off (measured at 245 µm: 7 more
+            // iterations of halvings per step, each with its tangent, for nothing).
+            if dn <= du_tol && rn <= 1e4 * r_tol {
+                return StepOutcome::Converged {
+                    residual_norm: rn,
+                    energy,
                 };
             }
             // Line search: full step first (evaluated with the tangent, as the next iterate
@@ -805,6 +852,9 @@ impl NewtonSolver {
                 }
             }
             last_increment = alpha * dn;
+            if iteration == 0 {
+                first_increment = last_increment;
+            }
             last_alpha = alpha;
             step_increment_sq += last_increment * last_increment;
             if cfg.log_iterations {

@@ -21,7 +21,7 @@ use crate::homogenize::cauchy_stress;
 use crate::linear_solver::ReuseConfig;
 use crate::model::{check_deformation_gradient, Discretisation, RveGeometry};
 use crate::network::{self, Network};
-use crate::newton::NewtonConfig;
+use crate::newton::{IterationRecord, NewtonConfig};
 use crate::rve::Rve;
 use crate::scene::{Component, ElementKind, LinearSolverKind, Protocol, Scene, SceneError};
 pub use crate::state::Counters;
@@ -93,10 +93,14 @@ pub struct StepReport {
     /// negative eigenvalues mean the equilibrium reached is unstable (a branch past a
     /// bifurcation); with the drag it is the matrix of the time step (stiffness plus drag/Δt).
     pub inertia: Option<(usize, usize, usize)>,
+    /// Every Newton iteration's residual and increment norms, when the solver logs them
+    /// (`solver.newton_config().log_iterations`; off in scenes, as it costs memory on long runs).
+    pub newton_log: Vec<IterationRecord>,
 }
 
 impl StepReport {
     fn absorb(&mut self, r: &StepReport) {
+        self.newton_log.extend(r.newton_log.iter().cloned());
         self.steps += r.steps;
         self.newton_iterations += r.newton_iterations;
         self.step_cuts += r.step_cuts;
@@ -537,6 +541,7 @@ impl Simulation {
             step_cuts: report.newton.step_cuts as u64,
             mixed_iterations: report.mixed_iterations as u64,
             inertia: report.newton.inertia,
+            newton_log: report.newton.log,
         })
     }
 

@@ -399,6 +399,137 @@ fn newton_gives_up_at_once_on_non_finite_or_diverging_iterates() {
     }
 }
 
+/// The RVE with a round-off floor on its residual, as round-off makes one: each position is
+/// evaluated off by a deterministic pseudo-random amount in [−a, a] µm drawn from the bits of
+/// the state (positions are known to about 10⁻¹⁶ of their size), so the residual carries a
+/// term K·δ that no Newton step removes: ‖r‖ stops falling (above tol_r in the stiff
+/// directions of short fibers, as at 1.16·10⁶ DOFs where the RVE's own floor is ‖r‖ ≈
+/// 5·10⁻⁷ pN), a step at the floor raises or lowers it at random, and the Newton correction
+/// there is of the size of δ.
+mod floored {
+    use homeostat::assembly::BlockPattern;
+    use homeostat::linear_solver::LinearSolver;
+    use homeostat::newton::{NonlinearProblem, ProblemError};
+    use homeostat::rve::Rve;
+    use homeostat::state::RveState;
+
+    pub struct Floored {
+        pub rve: Rve,
+        /// a (µm).
+        pub amplitude: f64,
+    }
+
+    /// SplitMix64: the perturbation, a function of the state's bits only.
+    fn mix(mut z: u64) -> u64 {
+        z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    impl NonlinearProblem for Floored {
+        type State = RveState;
+        fn pattern(&self) -> &BlockPattern {
+            NonlinearProblem::pattern(&self.rve)
+        }
+        fn begin_step(&mut self, state: &mut RveState, lambda0: f64, lambda1: f64) {
+            self.rve.begin_step(state, lambda0, lambda1)
+        }
+        fn end_step(
+            &mut self,
+            state: &mut RveState,
+            linear: &mut LinearSolver,
+        ) -> Result<(), ProblemError> {
+            self.rve.end_step(state, linear)
+        }
+        fn evaluate(
+            &mut self,
+            state: &RveState,
+            lambda: f64,
+            residual: &mut [f64],
+            tangent: Option<&mut [f64]>,
+        ) -> Result<f64, ProblemError> {
+            let seed = state
+                .nodes
+                .positions
+                .iter()
+                .flat_map(|x| x.iter())
+                .fold(0u64, |h, v| mix(h ^ v.to_bits()));
+            let mut off = state.clone();
+            for (i, v) in off
+                .nodes
+                .positions
+                .iter_mut()
+                .flat_map(|x| x.iter_mut())
+                .enumerate()
+            {
+                let u = mix(seed ^ i as u64) as f64 / u64::MAX as f64;
+                *v += self.amplitude * (2.0 * u - 1.0);
+            }
+            self.rve.evaluate(&off, lambda, residual, tangent)
+        }
+        fn apply_increment(&self, state: &mut RveState, du: &[f64]) {
+            self.rve.apply_increment(state, du)
+        }
+    }
+}
+
+/// At a round-off floor above the residual tolerance, Newton stops once its correction is below
+/// the increment tolerance instead of line-searching through the noise (measured at 245 µm,
+/// where the floor is 50 times tol_r: seven more iterations per step, each with its tangent,
+/// for nothing). Reference: the same step without the floor (the same iterations to within
+/// one, the same positions to 10⁻⁹ µm).
+#[test]
+fn newton_stops_at_a_round_off_floor_above_the_residual_tolerance() {
+    use homeostat::newton::NewtonSolver;
+    let g = model::random_geometry(60, Vector3::new(18.0, 18.0, 18.0), 3, 5);
+    let mut f = Matrix3::identity();
+    f[(2, 2)] = 1.004;
+    let solve = |amplitude: f64| {
+        let rve = Rve::new(
+            &g,
+            BeamSection::collagen(),
+            Discretisation::default(),
+            drag::background(drag::WATER_VISCOSITY).unwrap(),
+            0,
+        )
+        .unwrap();
+        let mut p = floored::Floored { rve, amplitude };
+        let mut state = p.rve.reference_state();
+        p.rve.set_path(state.f, f, 1.0).unwrap();
+        let mut solver = NewtonSolver::new(NewtonConfig::network());
+        solver.prepare(&p).unwrap();
+        let report = solver.solve_path(&mut p, &mut state, 0.0, 1.0).unwrap();
+        (report, state)
+    };
+    let (clean, x_clean) = solve(0.0);
+    let (noisy, x_noisy) = solve(1e-12); // µm: the floor lands at ‖r‖ ≈ 10⁻⁶ pN
+    assert!(
+        noisy.final_residual_norm > 10.0 * NewtonConfig::network().residual_abs,
+        "the floor ({:.3e}) lies below the tolerance: the case tests nothing",
+        noisy.final_residual_norm
+    );
+    assert_eq!(
+        noisy.line_search_evaluations, 0,
+        "line searches through round-off: {:?}",
+        noisy.log
+    );
+    assert!(
+        noisy.iterations <= clean.iterations + 1,
+        "{} iterations at the floor against {} without it",
+        noisy.iterations,
+        clean.iterations
+    );
+    let d = x_noisy
+        .nodes
+        .positions
+        .iter()
+        .zip(&x_clean.nodes.positions)
+        .map(|(a, b)| (a - b).norm())
+        .fold(0.0, f64::max);
+    assert!(d < 1e-9, "positions differ by {d:.3e} µm");
+}
+
 /// A solve whose cancellation flag is set stops at the next iteration without cutting, with
 /// the state at the last converged point (Ctrl-C inside a long step).
 #[test]

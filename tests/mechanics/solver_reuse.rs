@@ -1,7 +1,8 @@
-//! Reused factorisations (`solver.factorization_reuse`, [`ReuseConfig`]) against the plain
-//! Newton–Raphson with a factorisation per iteration: the same states and stresses to within
-//! the Newton tolerance, the same consistent tangent, fewer factorisations, and a solve that
-//! depends only on the state it starts from (so a rolled-back step repeats bit for bit).
+//! Reused factorisations (`solver.factorization_reuse`, [`ReuseConfig`], and the near-converged
+//! iterations of [`NewtonConfig::keep_factorization_below`]) against the plain Newton–Raphson
+//! with a factorisation per iteration: the same states and stresses to within the Newton
+//! tolerance, the same consistent tangent, fewer factorisations, and a solve that depends only
+//! on the state it starts from (so a rolled-back step repeats bit for bit).
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -17,9 +18,16 @@ fn network() -> RveGeometry {
     model::random_geometry(60, Vector3::new(18.0, 18.0, 18.0), 3, 5)
 }
 
+/// The network solver with the budget rule `reuse` (None: off) and without the near-converged
+/// reuse: reuse only where the budget asks.
 fn config(reuse: Option<f64>) -> NewtonConfig {
+    config_keeping(reuse, 0.0)
+}
+
+fn config_keeping(reuse: Option<f64>, keep_below: f64) -> NewtonConfig {
     let mut c = NewtonConfig {
         log_iterations: false,
+        keep_factorization_below: keep_below,
         ..NewtonConfig::network()
     };
     c.linear_solver.reuse = reuse.map(|budget| ReuseConfig {
@@ -77,9 +85,25 @@ const PROTOCOL: [(f64, f64); 5] = [
 
 #[test]
 fn reused_factorisations_change_no_result_beyond_the_newton_tolerance() {
+    same_results_fewer_factorisations(config(Some(1.0)));
+}
+
+#[test]
+fn near_converged_iterations_keeping_the_factorisation_change_no_result_beyond_the_newton_tolerance(
+) {
+    let keeping = NewtonConfig::network();
+    assert!(
+        keeping.keep_factorization_below > 0.0,
+        "the network solver's default keeps factorisations near convergence"
+    );
+    same_results_fewer_factorisations(config_keeping(None, keeping.keep_factorization_below));
+}
+
+/// `config` against a factorisation at every Newton iteration along [`PROTOCOL`].
+fn same_results_fewer_factorisations(config_reusing: NewtonConfig) {
     let g = network();
     let mut plain = solver(&g, water(), config(None));
-    let mut reuse = solver(&g, water(), config(Some(1.0)));
+    let mut reuse = solver(&g, water(), config_reusing);
     let (mut iterations, mut fact_plain, mut fact_reuse, mut reused) = (0, 0, 0, 0);
     for (k, &(e, duration)) in PROTOCOL.iter().enumerate() {
         let a = plain.advance(&stretch(e), duration, 1.0).unwrap().newton;
@@ -116,8 +140,17 @@ fn reused_factorisations_change_no_result_beyond_the_newton_tolerance() {
 
 #[test]
 fn a_solve_with_reuse_depends_only_on_the_state_it_starts_from() {
+    depends_only_on_its_start(&|| config(Some(1.0)));
+    // The network solver's default: near-converged iterations keep the step's factorisation.
+    depends_only_on_its_start(&|| NewtonConfig {
+        log_iterations: false,
+        ..NewtonConfig::network()
+    });
+}
+
+fn depends_only_on_its_start(config: &dyn Fn() -> NewtonConfig) {
     let g = network();
-    let mut s = solver(&g, water(), config(Some(1.0)));
+    let mut s = solver(&g, water(), config());
     s.advance(&stretch(0.004), 4.0, 1.0).unwrap();
     let saved = s.state.clone();
     let first = s.advance(&stretch(0.008), 4.0, 1.0).unwrap().newton;
@@ -132,7 +165,7 @@ fn a_solve_with_reuse_depends_only_on_the_state_it_starts_from() {
         (again.iterations, again.factorizations)
     );
     // A second solver given the saved state gives the same bits.
-    let mut t = solver(&g, water(), config(Some(1.0)));
+    let mut t = solver(&g, water(), config());
     t.state = saved;
     t.advance(&stretch(0.008), 4.0, 1.0).unwrap();
     assert_eq!(t.state.nodes, state.nodes);
@@ -210,4 +243,39 @@ fn a_step_from_a_restored_state_does_not_use_the_factorisation_of_another_state(
         (fresh.iterations, fresh.factorizations)
     );
     assert!(fresh.factorizations >= 1);
+}
+
+/// The condition estimate (the singularity test of `min_rcond`, about five triangular solves)
+/// runs on the first factorisation of each Newton step only; the later iterations factorise
+/// without it, and the macroscopic tangent's factorisation runs it again.
+#[test]
+fn the_condition_estimate_runs_once_per_step_and_for_the_tangent() {
+    let g = network();
+    let mut s = solver(&g, water(), config(None));
+    let before = s.linear_solver_counters();
+    let mut steps = 0;
+    let mut iterations = 0;
+    for k in 1..=4 {
+        let r = s
+            .advance(&stretch(0.002 * k as f64), 1.0, 1.0)
+            .unwrap()
+            .newton;
+        steps += r.steps;
+        iterations += r.iterations;
+    }
+    let after = s.linear_solver_counters();
+    assert_eq!(after.factor_count - before.factor_count, iterations);
+    assert!(
+        iterations > steps,
+        "each step took one iteration: nothing tested"
+    );
+    assert_eq!(
+        after.condition_estimates - before.condition_estimates,
+        steps
+    );
+    s.tangent().unwrap();
+    assert_eq!(
+        s.linear_solver_counters().condition_estimates,
+        after.condition_estimates + 1
+    );
 }
