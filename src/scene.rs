@@ -1249,7 +1249,7 @@ impl Scene {
             return Err(Problem::at(
                 vec![key("solver"), key("factorization_reuse")],
                 format!(
-                    "must be a finite number ≥ 0 (extra GMRES work in factorisations; 0: refactorise every Newton iteration), got {}",
+                    "must be a finite number ≥ 0 (extra GMRES work in factorisations; 0: refactorise every Newton iteration but the near-converged ones), got {}",
                     s.factorization_reuse
                 ),
             ));
@@ -1257,7 +1257,7 @@ impl Scene {
         if s.factorization_reuse_across_steps && s.factorization_reuse == 0.0 {
             return Err(Problem::at(
                 vec![key("solver"), key("factorization_reuse_across_steps")],
-                "needs solver.factorization_reuse > 0 (the extra GMRES work a kept factorisation may cost); with 0 every Newton iteration factorises".to_string(),
+                "needs solver.factorization_reuse > 0 (the extra GMRES work a kept factorisation may cost); with 0 every step starts from a fresh factorisation".to_string(),
             ));
         }
         at_least_one(
