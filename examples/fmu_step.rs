@@ -419,8 +419,9 @@ fn rve(fmu: &Fmu, args: &Args, edge: f64) {
         newton.push(s.get_integer(&[it_vr]).unwrap()[0] as f64);
     }
     let ratio_mp: Vec<f64> = t_fmu.iter().zip(&t_mp).map(|(a, b)| a / b).collect();
-    // Steps at rest: F = I held from the reference state (P = 0), through the FMU, and through
-    // a material point asked for its tangent after every step.
+    // Steps at rest: F = I held from the reference state, through the FMU, and through a
+    // material point asked for its tangent after every step. Without cells (the `default`
+    // scene) nothing moves and P stays 0; with them the cells pull and P grows.
     let mut rest = rve_slave(fmu, edge, &args.scene);
     let mut rest_tangent = RveMaterialPoint::from_parameters(&p).unwrap();
     rest_tangent.tangent().unwrap();
@@ -440,7 +441,7 @@ fn rve(fmu: &Fmu, args: &Args, edge: f64) {
         rest_tangent.tangent().unwrap();
         t_rest_tangent.push(start.elapsed().as_secs_f64());
         assert!(
-            p_rest.iter().all(|v| v.abs() < 1e-12),
+            args.scene != "default" || p_rest.iter().all(|v| v.abs() < 1e-12),
             "P at rest: {p_rest:?}"
         );
     }
@@ -505,7 +506,7 @@ fn rve(fmu: &Fmu, args: &Args, edge: f64) {
         median(t_tangent) * 1e3
     );
     println!(
-        "| step at rest (F = I held, P = 0) through the FMU | {:.3} ms |",
+        "| step at rest (F = I held; P = 0 without cells) through the FMU | {:.3} ms |",
         median(t_rest) * 1e3
     );
     println!(
