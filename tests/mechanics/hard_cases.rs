@@ -407,6 +407,9 @@ fn newton_gives_up_at_once_on_non_finite_or_diverging_iterates() {
 /// 5·10⁻⁷ pN), a step at the floor raises or lowers it at random, and the Newton correction
 /// there is of the size of δ.
 mod floored {
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
     use homeostat::assembly::BlockPattern;
     use homeostat::linear_solver::LinearSolver;
     use homeostat::newton::{NonlinearProblem, ProblemError};
@@ -417,14 +420,6 @@ mod floored {
         pub rve: Rve,
         /// a (µm).
         pub amplitude: f64,
-    }
-
-    /// SplitMix64: the perturbation, a function of the state's bits only.
-    fn mix(mut z: u64) -> u64 {
-        z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
     }
 
     impl NonlinearProblem for Floored {
@@ -449,22 +444,15 @@ mod floored {
             residual: &mut [f64],
             tangent: Option<&mut [f64]>,
         ) -> Result<f64, ProblemError> {
-            let seed = state
-                .nodes
-                .positions
-                .iter()
-                .flat_map(|x| x.iter())
-                .fold(0u64, |h, v| mix(h ^ v.to_bits()));
+            // Drawn from the state's own hash, so the same state is always off by the same δ.
+            let seed = self
+                .rve
+                .fingerprint(state)
+                .expect("the RVE fingerprints its states");
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
             let mut off = state.clone();
-            for (i, v) in off
-                .nodes
-                .positions
-                .iter_mut()
-                .flat_map(|x| x.iter_mut())
-                .enumerate()
-            {
-                let u = mix(seed ^ i as u64) as f64 / u64::MAX as f64;
-                *v += self.amplitude * (2.0 * u - 1.0);
+            for v in off.nodes.positions.iter_mut().flat_map(|x| x.iter_mut()) {
+                *v += rng.random_range(-self.amplitude..=self.amplitude);
             }
             self.rve.evaluate(&off, lambda, residual, tangent)
         }
