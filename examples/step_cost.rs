@@ -60,6 +60,9 @@ struct Args {
     /// Print every timed step's Newton history (‖r‖ before each solve, ‖Δu‖, line-search α).
     #[arg(long)]
     residuals: bool,
+    /// `solver.predictor` (`affine`, `extrapolated`, `second_order`; default: the preset's).
+    #[arg(long)]
+    predictor: Option<String>,
 }
 
 /// What one kind of step cost, per step.
@@ -84,6 +87,11 @@ fn scene(name: &str, edge: f64, args: &Args) -> Result<Scene> {
     let mut s = Scene::preset(name).with_context(|| format!("no preset {name}"))?;
     s.solver.factorization_reuse = args.reuse;
     s.solver.factorization_reuse_across_steps = args.across_steps;
+    if let Some(p) = &args.predictor {
+        s.solver.predictor = toml::Value::String(p.clone())
+            .try_into()
+            .with_context(|| format!("--predictor {p}"))?;
+    }
     s.rve.edge_length = edge;
     s.rve.concentration = 1.5;
     s.rve.seed = 1;
@@ -198,8 +206,10 @@ fn main() -> Result<()> {
     let args = Args::parse();
     anyhow::ensure!(args.steps > 0, "--steps must be at least 1");
     println!(
-        "factorisation reuse budget {} (0: a factorisation per Newton iteration), across steps: {}\n",
-        args.reuse, args.across_steps
+        "factorisation reuse budget {} (0: a factorisation per Newton iteration), across steps: {}, predictor: {}\n",
+        args.reuse,
+        args.across_steps,
+        args.predictor.as_deref().unwrap_or("the preset's")
     );
     println!("| box | nodes | DOFs | step | median wall (s) | each step's wall (s) | Newton its | factorisations | GMRES its | one Cholesky factorisation (s) | wall / Cholesky | FAs |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");

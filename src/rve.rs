@@ -37,7 +37,7 @@ use crate::model::{
 use crate::newton::{NonlinearProblem, ProblemError};
 use crate::rotation;
 use crate::search::PeriodicSearch;
-use crate::state::{decode_frame, EffectState, RveState, StateError, StepIncrement};
+use crate::state::{decode_frame, Curvature, EffectState, RveState, StateError, StepIncrement};
 use crate::structure::BeamState;
 
 /// The step being solved (the problem's memory between `begin_step` and the iterations).
@@ -55,7 +55,7 @@ pub(crate) struct StepWork {
 }
 
 /// How a step's first iterate is made (docs/MODEL.md §4, "Predictor"; scene key
-/// `solver.predictor`: `"extrapolated"` or `"affine"`).
+/// `solver.predictor`: `"extrapolated"`, `"second_order"` or `"affine"`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Predictor {
@@ -67,6 +67,13 @@ pub enum Predictor {
     /// predictor's.
     #[default]
     Extrapolated,
+    /// [`Predictor::Extrapolated`], and at second order (the parabola through the last three
+    /// converged states) on the steps after one whose own second-order prediction would have
+    /// come closer than the first-order one: for smooth loading, where a step's first
+    /// correction is then 5–20× smaller. Keeps the last two steps' second difference in the
+    /// state (six more numbers per node). Not for scenes with cells, whose steps are driven by
+    /// events rather than by the load's history.
+    SecondOrder,
 }
 
 /// A [`TangentChain`] carried through the steps of a path, with dF/dF_T of the path's start.
@@ -96,11 +103,18 @@ pub struct WorkspaceCounters {
     pub predictor_trials: u64,
     /// See `predictor_trials`.
     pub predictor_extrapolations: u64,
+    /// Of the kept extrapolations, those at second order (the last two steps' curvature
+    /// added).
+    pub predictor_second_order: u64,
 }
 
 /// Largest factor the extrapolating predictor scales the last step's increment by: a step
 /// much longer than the last is predicted as at most this many of it.
 const MAX_EXTRAPOLATION: f64 = 4.0;
+
+/// Longest step, against the last, the predictor extrapolates at second order: a parabola
+/// through three steps is trusted about as far as they reach.
+const MAX_SECOND_ORDER: f64 = 2.0;
 
 /// Wall time one effect's hooks took (s), summed over the solver steps since the RVE was built
 /// (workspace counters: not part of the state, not restored).
@@ -266,10 +280,11 @@ impl Rve {
 
     /// The extrapolating predictor ([`Predictor::Extrapolated`]) on `state`, which holds the
     /// affine predictor of a step of ΔF = `df` over `dt` (s) ending at `lambda1`: adds the last
-    /// step's change of the fluctuation and of the rotations, scaled to this step, and keeps
-    /// it only if it lowers ‖r‖. Two residual evaluations when the last step moved something
-    /// and its scale applies (same kind of step: both with or both without the drag);
-    /// nothing otherwise (a step at rest, the first step).
+    /// step's change of the fluctuation and of the rotations, scaled to this step — and, when
+    /// the last step showed that it pays, the last two steps' curvature (second order) — and
+    /// keeps it only if it lowers ‖r‖. Two residual evaluations when the last step moved
+    /// something and its scale applies (same kind of step: both with or both without the
+    /// drag); nothing otherwise (a step at rest, the first step).
     fn extrapolate(&mut self, state: &mut RveState, df: Matrix3<f64>, dt: f64, lambda1: f64) {
         let Some(inc) = state.last_increment.take() else {
             return;
@@ -289,20 +304,45 @@ impl Rve {
             if NonlinearProblem::evaluate(self, state, lambda1, &mut r, None).is_ok() {
                 let affine_norm = norm(&r);
                 let affine = state.nodes.clone();
-                for ((x, q), (dw, dq)) in state
-                    .nodes
-                    .positions
-                    .iter_mut()
-                    .zip(state.nodes.triads.iter_mut())
-                    .zip(inc.dw.iter().zip(&inc.dq))
-                {
-                    *x += dw * scale;
-                    *q = dq.powf(scale) * *q;
+                let second = inc
+                    .curvature
+                    .as_ref()
+                    .filter(|c| c.pays && scale <= MAX_SECOND_ORDER)
+                    .filter(|_| self.predictor == Predictor::SecondOrder);
+                let nodes = &mut state.nodes;
+                match second {
+                    // The parabola through the last three converged states, at h = s·hₙ past
+                    // the last: Δ = s·Δₙ + s(s + 1)/(1 + hₙ₋₁/hₙ)·(Δₙ − (hₙ/hₙ₋₁)·Δₙ₋₁).
+                    Some(c) => {
+                        let k = scale * (scale + 1.0) / (c.ratio + 1.0);
+                        for (i, (x, q)) in nodes
+                            .positions
+                            .iter_mut()
+                            .zip(&mut nodes.triads)
+                            .enumerate()
+                        {
+                            *x += inc.dw[i] * scale + c.d2w[i] * k;
+                            let w = inc.dq[i].scaled_axis() * scale + c.d2q[i] * k;
+                            *q = UnitQuaternion::from_scaled_axis(w) * *q;
+                        }
+                    }
+                    None => {
+                        for ((x, q), (dw, dq)) in nodes
+                            .positions
+                            .iter_mut()
+                            .zip(nodes.triads.iter_mut())
+                            .zip(inc.dw.iter().zip(&inc.dq))
+                        {
+                            *x += dw * scale;
+                            *q = dq.powf(scale) * *q;
+                        }
+                    }
                 }
                 let kept = NonlinearProblem::evaluate(self, state, lambda1, &mut r, None).is_ok()
                     && norm(&r) < affine_norm;
                 if kept {
                     self.counters.predictor_extrapolations += 1;
+                    self.counters.predictor_second_order += u64::from(second.is_some());
                 } else {
                     state.nodes = affine;
                 }
@@ -773,7 +813,7 @@ impl NonlinearProblem for Rve {
         // Only the extrapolating predictor reads the step's increment: an affine scene neither
         // copies the nodes nor carries the increment in its state.
         self.step.start =
-            (self.predictor == Predictor::Extrapolated).then(|| (state.nodes.clone(), state.f));
+            (self.predictor != Predictor::Affine).then(|| (state.nodes.clone(), state.f));
         state.time += dt;
         // Affine predictor: keep the fluctuation w = x − F·X (of the warm start if one is set
         // for this whole-path step, else of the step start).
@@ -807,7 +847,7 @@ impl NonlinearProblem for Rve {
                     *x += df * xr;
                 }
                 state.f = f1;
-                if self.predictor == Predictor::Extrapolated {
+                if self.predictor != Predictor::Affine {
                     self.extrapolate(state, df, dt, lambda1);
                 }
             }
@@ -852,9 +892,10 @@ impl NonlinearProblem for Rve {
             state.converged_steps += 1;
         }
         if result.is_ok() {
+            let before = state.last_increment.take();
             state.last_increment = self.step.start.take().map(|(start, f0)| {
                 let x0 = &self.model.reference_positions;
-                StepIncrement {
+                let mut inc = StepIncrement {
                     dw: (0..x0.len())
                         .map(|i| {
                             (state.nodes.positions[i] - state.f * x0[i])
@@ -870,7 +911,12 @@ impl NonlinearProblem for Rve {
                         .collect(),
                     df: state.f - f0,
                     dt: self.step.info.dt,
+                    curvature: None,
+                };
+                if self.predictor == Predictor::SecondOrder {
+                    inc.curvature = before.and_then(|b| second_difference(&b, &inc));
                 }
+                inc
             });
         }
         result
@@ -976,4 +1022,55 @@ fn path_f(f0: &Matrix3<f64>, f1: &Matrix3<f64>, lambda: f64) -> Matrix3<f64> {
         .into_inner()
         * r0;
     r * (u0 * (1.0 - lambda) + u1 * lambda)
+}
+
+/// The step measure h of the second-order predictor: Δt with the drag, ‖ΔF‖ in quasi-static
+/// mode (0: nothing to extrapolate by).
+fn step_measure(inc: &StepIncrement) -> f64 {
+    if inc.dt > 0.0 {
+        inc.dt
+    } else {
+        inc.df.norm()
+    }
+}
+
+/// The curvature of step `new` after step `last` (see [`Curvature`]), with the retrospective
+/// test of whether the second-order prediction of `new` (from `last` and its own curvature)
+/// came closer to it than the first-order one; `None` when `last` moved nothing or the steps
+/// are of different kinds.
+fn second_difference(last: &StepIncrement, new: &StepIncrement) -> Option<Curvature> {
+    let (h_last, h_new) = (step_measure(last), step_measure(new));
+    if (last.dt > 0.0) != (new.dt > 0.0) || !(h_last > 0.0 && h_new > 0.0) || last.is_zero() {
+        return None;
+    }
+    let s = h_new / h_last;
+    let d2w: Vec<Vector3<f64>> = new
+        .dw
+        .iter()
+        .zip(&last.dw)
+        .map(|(n, l)| n - l * s)
+        .collect();
+    let d2q = new
+        .dq
+        .iter()
+        .zip(&last.dq)
+        .map(|(n, l)| n.scaled_axis() - l.scaled_axis() * s)
+        .collect();
+    // d2w is the first-order prediction's error; the second order's adds the last curvature.
+    let pays = last.curvature.as_ref().is_some_and(|c| {
+        let k = s * (s + 1.0) / (c.ratio + 1.0);
+        let first: f64 = d2w.iter().map(|d| d.norm_squared()).sum();
+        let second: f64 = d2w
+            .iter()
+            .zip(&c.d2w)
+            .map(|(d, cl)| (d - cl * k).norm_squared())
+            .sum();
+        second < first
+    });
+    Some(Curvature {
+        d2w,
+        d2q,
+        ratio: h_last / h_new,
+        pays,
+    })
 }

@@ -264,8 +264,10 @@ pub struct SolverConfig {
     /// saves 17 % of a step at 60–100 µm and nothing at 150 µm (docs/BENCHMARKS.md).
     pub condense: bool,
     /// The steps' first iterate: `"extrapolated"` (default: the last step's change of the
-    /// fluctuation and rotations, scaled to the step, kept when it lowers the residual) or
-    /// `"affine"` (the fluctuation of the step's start) ([`crate::rve::Predictor`]).
+    /// fluctuation and rotations, scaled to the step, kept when it lowers the residual),
+    /// `"second_order"` (also the last two steps' curvature, on the steps after one where that
+    /// predicted better: for smooth loading) or `"affine"` (the fluctuation of the step's
+    /// start) ([`crate::rve::Predictor`]).
     pub predictor: crate::rve::Predictor,
     /// Mixed (stress) control: tolerances and outer iterations.
     pub mixed: MixedControlConfig,

@@ -20,7 +20,7 @@ use crate::structure::BeamState;
 /// Magic bytes of an encoded state.
 pub const STATE_MAGIC: &[u8; 8] = b"HSTSTATE";
 /// Version of the encoding.
-pub const STATE_VERSION: u32 = 4;
+pub const STATE_VERSION: u32 = 5;
 
 /// The persistent state of one effect: any serialisable value (bonds, rest lengths, counters).
 /// Implemented for every `Clone + Debug + PartialEq + Serialize` type; the effect that owns it
@@ -150,6 +150,28 @@ pub struct StepIncrement {
     pub df: Matrix3<f64>,
     /// The step's length (s; 0 in quasi-static mode).
     pub dt: f64,
+    /// How this step's change differed from the one the step before predicted at first order,
+    /// for the second-order predictor of the next step; `None` when the step before moved
+    /// nothing or was of another kind (with and without the drag).
+    pub curvature: Option<Curvature>,
+}
+
+/// The second difference of the nodal unknowns over the last two converged steps n−1 and n,
+/// against the step measure h (Δt with the drag, ‖ΔF‖ in quasi-static mode): the change of step
+/// n less the first-order extrapolation of step n−1's, Δₙ − (hₙ/hₙ₋₁)·Δₙ₋₁ (docs/MODEL.md §4,
+/// "Predictor").
+#[derive(Clone, Debug, PartialEq)]
+pub struct Curvature {
+    /// Of each node's fluctuation (µm).
+    pub d2w: Vec<Vector3<f64>>,
+    /// Of each node's rotation vector, log Δq (rad).
+    pub d2q: Vec<Vector3<f64>>,
+    /// hₙ₋₁ / hₙ (dimensionless, > 0).
+    pub ratio: f64,
+    /// Whether, on step n, the second-order prediction from steps n−2 and n−1 came closer to
+    /// what step n did than the first-order one (the fluctuation's error, µm): the next step
+    /// extrapolates at second order only then.
+    pub pays: bool,
 }
 
 impl StepIncrement {
@@ -185,6 +207,16 @@ pub(crate) struct IncrementWire {
     dq: Vec<[f64; 4]>,
     df: [f64; 9],
     dt: f64,
+    curvature: Option<CurvatureWire>,
+}
+
+/// The encoded form of a [`Curvature`].
+#[derive(serde::Serialize, serde::Deserialize)]
+pub(crate) struct CurvatureWire {
+    d2w: Vec<[f64; 3]>,
+    d2q: Vec<[f64; 3]>,
+    ratio: f64,
+    pays: bool,
 }
 
 /// Why state bytes were refused.
@@ -275,6 +307,12 @@ impl RveState {
                 dq: inc.dq.iter().map(|q| [q.w, q.i, q.j, q.k]).collect(),
                 df: std::array::from_fn(|k| inc.df[k]),
                 dt: inc.dt,
+                curvature: inc.curvature.as_ref().map(|c| CurvatureWire {
+                    d2w: c.d2w.iter().map(|x| [x.x, x.y, x.z]).collect(),
+                    d2q: c.d2q.iter().map(|x| [x.x, x.y, x.z]).collect(),
+                    ratio: c.ratio,
+                    pays: c.pays,
+                }),
             }),
         };
         let payload = postcard::to_allocvec(&wire).map_err(|e| e.to_string())?;
@@ -394,25 +432,43 @@ impl StateWire {
                         w.dq.len()
                     ));
                 }
-                let dw: Vec<Vector3<f64>> =
-                    w.dw.iter()
-                        .map(|p| Vector3::new(p[0], p[1], p[2]))
-                        .collect();
-                if let Some(i) = dw
-                    .iter()
-                    .position(|x| !(x.iter().all(|v| v.is_finite()) && x.norm() <= position_bound))
-                {
-                    return bad(format!("last increment of node {i}: {:?}", dw[i]));
-                }
+                let dw = bounded_vectors(&w.dw, position_bound, "last increment")?;
                 let df = Matrix3::from_iterator(w.df.iter().copied());
                 if !(df.iter().all(|v| v.is_finite()) && w.dt.is_finite() && w.dt >= 0.0) {
                     return bad(format!("last increment: ΔF {df:?}, Δt {}", w.dt));
                 }
+                let curvature = match w.curvature {
+                    None => None,
+                    Some(c) => {
+                        if c.d2w.len() != num_nodes || c.d2q.len() != num_nodes {
+                            return bad(format!(
+                                "last curvature of {} displacements and {} rotations for {num_nodes} nodes",
+                                c.d2w.len(),
+                                c.d2q.len()
+                            ));
+                        }
+                        if !(c.ratio.is_finite() && c.ratio > 0.0) {
+                            return bad(format!("last curvature: step ratio {}", c.ratio));
+                        }
+                        Some(Curvature {
+                            d2w: bounded_vectors(&c.d2w, position_bound, "last curvature")?,
+                            // Rotation vectors of increments of unit quaternions: |log Δq| ≤ 2π.
+                            d2q: bounded_vectors(
+                                &c.d2q,
+                                8.0 * std::f64::consts::PI,
+                                "last rotation curvature",
+                            )?,
+                            ratio: c.ratio,
+                            pays: c.pays,
+                        })
+                    }
+                };
                 Some(StepIncrement {
                     dw,
                     dq: unit_quaternions(&w.dq, "last rotation increment")?,
                     df,
                     dt: w.dt,
+                    curvature,
                 })
             }
         };
@@ -428,6 +484,28 @@ impl StateWire {
             last_increment,
         })
     }
+}
+
+/// Vectors from (x, y, z), each finite and of norm at most `bound`; `what` names them in the
+/// error.
+fn bounded_vectors(
+    v: &[[f64; 3]],
+    bound: f64,
+    what: &str,
+) -> Result<Vec<Vector3<f64>>, StateError> {
+    v.iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let x = Vector3::new(p[0], p[1], p[2]);
+            if x.iter().all(|c| c.is_finite()) && x.norm() <= bound {
+                Ok(x)
+            } else {
+                Err(StateError::Invalid(format!(
+                    "{what} of node {i}: {x:?} (bound {bound:e})"
+                )))
+            }
+        })
+        .collect()
 }
 
 /// Unit quaternions from (w, i, j, k), each of norm 1 to 10⁻⁶; `what` names them in the error.

@@ -469,6 +469,29 @@ fn condensation_reaches_the_linear_solver_and_keeps_the_answer() {
     );
 }
 
+/// A uniaxial-strain ramp of 0.2 % per 1-s step over `steps` steps, with the drag or
+/// quasi-statically, from `predictor`.
+fn ramp(
+    g: &RveGeometry,
+    drag: bool,
+    predictor: homeostat::rve::Predictor,
+    steps: usize,
+) -> Simulation {
+    let drag = if drag {
+        "[effects.drag]\nviscosity = 6.9e-4\n"
+    } else {
+        ""
+    };
+    let text = format!(
+        "{drag}[protocol]\nkind = \"uniaxial_strain\"\naxis = 3\nstrain = {}\n\
+         duration = {steps}.0\n[solver]\ntime_step = 1.0\n",
+        0.002 * steps as f64
+    );
+    let mut scene = scene(&text);
+    scene.solver.predictor = predictor;
+    Simulation::new(scene, g).unwrap()
+}
+
 /// The extrapolating predictor (docs/MODEL.md §4) changes only where Newton starts: on a smooth
 /// ramp, with the drag and quasi-statically (load steps), it reaches the affine predictor's
 /// stress to the Newton tolerance in fewer iterations; a step at rest tries nothing.
@@ -477,18 +500,7 @@ fn the_extrapolating_predictor_keeps_the_answer_and_saves_newton_iterations() {
     use homeostat::rve::Predictor;
     let g = model::random_geometry(220, Vector3::new(40.0, 40.0, 40.0), 3, 5);
     let run = |drag: bool, predictor: Predictor| {
-        let drag = if drag {
-            "[effects.drag]\nviscosity = 6.9e-4\n"
-        } else {
-            ""
-        };
-        let text = format!(
-            "{drag}[protocol]\nkind = \"uniaxial_strain\"\naxis = 3\nstrain = 0.012\n\
-             duration = 6.0\n[solver]\ntime_step = 1.0\n"
-        );
-        let mut scene = scene(&text);
-        scene.solver.predictor = predictor;
-        let mut sim = Simulation::new(scene, &g).unwrap();
+        let mut sim = ramp(&g, drag, predictor, 6);
         let report = sim.advance(6.0).unwrap();
         let c = sim.solver.rve.workspace_counters();
         (
@@ -544,4 +556,83 @@ fn the_extrapolating_predictor_keeps_the_answer_and_saves_newton_iterations() {
     let report = sim.advance(1.0).unwrap();
     assert_eq!(report.newton_iterations, 0);
     assert_eq!(sim.solver.rve.workspace_counters().predictor_trials, 0);
+}
+
+/// The second-order predictor (docs/MODEL.md §4) also changes only where Newton starts: on a
+/// smooth ramp of ten steps, with the drag and quasi-statically, it reaches the affine
+/// predictor's stress, extrapolates at second order once the ramp's first steps have shown
+/// that it pays, and needs fewer Newton iterations than the first-order extrapolation. The
+/// curvature it carries is part of the state: encoded, decoded and restored, the next step is
+/// the same bit for bit.
+#[test]
+fn the_second_order_predictor_keeps_the_answer_and_saves_iterations_over_the_first_order() {
+    use homeostat::rve::Predictor;
+    let g = model::random_geometry(220, Vector3::new(40.0, 40.0, 40.0), 3, 5);
+    let sim = |drag: bool, predictor: Predictor| ramp(&g, drag, predictor, 10);
+    let run = |drag: bool, predictor: Predictor| {
+        let mut sim = sim(drag, predictor);
+        let report = sim.advance(10.0).unwrap();
+        let c = sim.solver.rve.workspace_counters();
+        (sim.stress().unwrap(), report.newton_iterations, c)
+    };
+    for drag in [true, false] {
+        let (p_affine, _, _) = run(drag, Predictor::Affine);
+        let (p1, its1, c1) = run(drag, Predictor::Extrapolated);
+        let (p2, its2, c2) = run(drag, Predictor::SecondOrder);
+        assert_eq!(c1.predictor_second_order, 0);
+        assert!(
+            c2.predictor_second_order >= 4,
+            "drag {drag}: second order in {} of 9 extrapolated steps ({c2:?})",
+            c2.predictor_second_order
+        );
+        for p in [p1, p2] {
+            assert!(
+                (p - p_affine).amax() <= 1e-8 * p_affine.amax(),
+                "drag {drag}: {p} vs {p_affine}"
+            );
+        }
+        assert!(
+            its2 < its1,
+            "drag {drag}: {its2} Newton iterations at second order against {its1} at first"
+        );
+    }
+    // A reversal after eight steps up (second order by then): at the turn the parabola points
+    // the wrong way; the path ends where the affine predictor's does.
+    let reversal = |predictor: Predictor| {
+        let mut scene = scene("[effects.drag]\nviscosity = 6.9e-4\n");
+        scene.solver.predictor = predictor;
+        let mut sim = Simulation::new(scene, &g).unwrap();
+        for k in [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 7.0, 6.0, 5.0, 4.0] {
+            let mut f = Matrix3::identity();
+            f[(2, 2)] += 0.002 * k;
+            f[(0, 1)] += 0.001 * k;
+            sim.advance_under(&f, 1.0).unwrap();
+        }
+        (sim.stress().unwrap(), sim.solver.rve.workspace_counters())
+    };
+    let (p_affine, _) = reversal(Predictor::Affine);
+    let (p, c) = reversal(Predictor::SecondOrder);
+    assert!(c.predictor_second_order >= 2, "{c:?}");
+    assert!(
+        (p - p_affine).amax() <= 1e-8 * p_affine.amax(),
+        "{p} vs {p_affine}"
+    );
+    let mut a = sim(true, Predictor::SecondOrder);
+    a.advance(5.0).unwrap();
+    let saved = a.solver.state.clone();
+    assert!(saved
+        .last_increment
+        .as_ref()
+        .is_some_and(|inc| inc.curvature.as_ref().is_some_and(|c| c.pays)));
+    let bytes = a.solver.rve.encode_state(&saved).unwrap();
+    let decoded = a.solver.rve.decode_state(&bytes).unwrap();
+    assert_eq!(decoded, saved);
+    a.advance(1.0).unwrap();
+    let mut b = sim(true, Predictor::SecondOrder);
+    b.solver.state = decoded;
+    b.advance(1.0).unwrap();
+    // (The states' work counters hold wall times.)
+    assert_eq!(b.solver.state.nodes, a.solver.state.nodes);
+    assert_eq!(b.solver.state.last_increment, a.solver.state.last_increment);
+    assert_eq!(b.stress().unwrap(), a.stress().unwrap());
 }
