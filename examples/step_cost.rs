@@ -154,8 +154,12 @@ fn time_steps(
         }
         for r in &report.newton_log {
             eprintln!(
-                "step {k} iteration {}: |r| {:.3e}, |du| {:.3e}, alpha {}",
-                r.iteration, r.residual_norm, r.increment_norm, r.alpha
+                "step {k} iteration {}: |r| {:.3e}, |du| {:.3e}, alpha {}{}",
+                r.iteration,
+                r.residual_norm,
+                r.increment_norm,
+                r.alpha,
+                if r.factorized { ", factorised" } else { "" }
             );
         }
         let after = sim.solver.linear_solver_counters();

@@ -119,14 +119,15 @@ pub struct NewtonConfig {
     /// stress fibers letting go — give increments of tens of µm along soft modes that the
     /// residual test alone would accept; ∞ disables the cap.
     pub max_increment: f64,
-    /// Newton iterations whose last increment ‖Δu‖ is at most this fraction of the step's first
-    /// one keep the factorisation held from an earlier iteration of the step and solve by GMRES
+    /// Newton iterations whose iterate has moved, since the held factorisation was made, by at
+    /// most this fraction of the step's first full Newton correction (before its line search;
+    /// the sum of the increments taken since, ‖Δu‖) keep that factorisation and solve by GMRES
     /// on the current tangent preconditioned by it (dimensionless; 0: a factorisation at every
-    /// iteration, unless [`LinearSolverConfig::reuse`] says otherwise). Near convergence the
-    /// tangent moves with the iterate, by about that fraction of what it moved in the step's
-    /// first iteration, and a few GMRES iterations replace a factorisation. The answer is exact
-    /// to the Newton tolerance (GMRES solves against the current tangent); needs a Krylov
-    /// linear solver, ignored otherwise.
+    /// iteration, unless [`LinearSolverConfig::reuse`] says otherwise). The tangent moves with
+    /// the iterate: near convergence, and in iterations a line search shortened, it has moved
+    /// little since the factorisation, and a few GMRES iterations replace one. The answer is
+    /// exact to the Newton tolerance (GMRES solves against the current tangent); needs a
+    /// Krylov linear solver, ignored otherwise.
     pub keep_factorization_below: f64,
     /// Sparse linear solver settings.
     pub linear_solver: LinearSolverConfig,
@@ -192,8 +193,8 @@ impl NewtonConfig {
             // step cuts (GMRES stalls after the long increments) without it, 24 iterations and
             // no cut with it.
             max_increment: 1.0,
-            // Measured (`examples/step_cost`, 1.5 mg/ml): iterations whose increment fell
-            // below 5 % of the step's first keep the factorisation for a few more GMRES
+            // Measured (`examples/step_cost`, 1.5 mg/ml): iterations within 5 % of the step's
+            // first correction of the last factorisation keep it for a few more GMRES
             // iterations; a 0.2 %-strain step then takes 2–3 factorisations for its 4–5
             // iterations (245 µm: 2 instead of 3 at 1 %, 88 s instead of 115 s), a cells step at
             // 100 µm 3 for 6; at 40–150 µm 10⁻³, 10⁻² and 5·10⁻² cost within 5 % of each other
@@ -224,8 +225,12 @@ pub struct IterationRecord {
     pub residual_norm: f64,
     /// ‖Δu‖ of this iteration's increment (after line search scaling).
     pub increment_norm: f64,
-    /// Line-search factor used.
+    /// Line-search factor used (0: the correction was not taken, being below the increment
+    /// tolerance at the round-off floor, where the step ends).
     pub alpha: f64,
+    /// Whether this iteration's solve factorised its tangent (otherwise GMRES was
+    /// preconditioned by an earlier iteration's factorisation).
+    pub factorized: bool,
 }
 
 /// What a path solve did and what it cost.
@@ -605,7 +610,10 @@ impl NewtonSolver {
         let mut last_alpha = 0.0;
         let mut last_residual = f64::INFINITY;
         let mut have_tangent_at_state = false;
+        // The step's first full Newton correction (before any line search), and how far the
+        // iterate has moved since the held factorisation was made (µm and rad mixed).
         let mut first_increment = f64::NAN;
+        let mut moved_since_factorization = f64::INFINITY;
         let keeps = cfg.keep_factorization_below > 0.0 && cfg.linear_solver.krylov.is_some();
         let cancelled = || {
             cfg.cancel
@@ -715,7 +723,7 @@ impl NewtonSolver {
             self.linear.set_condition_estimate(iteration == 0);
             let keep = keeps
                 && iteration > 0
-                && last_increment <= cfg.keep_factorization_below * first_increment;
+                && moved_since_factorization <= cfg.keep_factorization_below * first_increment;
             let updated = if keep {
                 self.linear
                     .update_keeping_factorization(pattern.matrix(&self.tangent))
@@ -723,19 +731,33 @@ impl NewtonSolver {
                 self.linear.update(pattern.matrix(&self.tangent))
             };
             self.linear.set_condition_estimate(true);
-            if let Err(e) = updated {
-                report.factor_seconds += t0.elapsed().as_secs_f64();
-                return StepOutcome::Failed {
-                    residual_norm: rn,
-                    reason: e.to_string(),
-                };
+            let mut factorized = false;
+            match updated {
+                Ok(true) => {
+                    moved_since_factorization = 0.0;
+                    factorized = true;
+                }
+                Ok(false) => {}
+                Err(e) => {
+                    report.factor_seconds += t0.elapsed().as_secs_f64();
+                    return StepOutcome::Failed {
+                        residual_norm: rn,
+                        reason: e.to_string(),
+                    };
+                }
             }
             report.factor_seconds += t0.elapsed().as_secs_f64();
             let t0 = Instant::now();
             for (d, r) in self.increment.iter_mut().zip(&self.residual) {
                 *d = -r;
             }
+            let factorizations = self.linear.counters().factor_count;
             let solved = self.linear.solve_in_place(&mut self.increment);
+            if self.linear.counters().factor_count != factorizations {
+                // A stale solve that did not converge refactorised at this iterate.
+                moved_since_factorization = 0.0;
+                factorized = true;
+            }
             report.solve_seconds += t0.elapsed().as_secs_f64();
             if let Err(e) = solved {
                 return StepOutcome::Failed {
@@ -758,6 +780,16 @@ impl NewtonSolver {
             // would only start a line search through round-off (measured at 245 µm: 7 more
             // iterations of halvings per step, each with its tangent, for nothing).
             if dn <= du_tol && rn <= 1e4 * r_tol {
+                if cfg.log_iterations {
+                    report.log.push(IterationRecord {
+                        lambda: lambda1,
+                        iteration,
+                        residual_norm: rn,
+                        increment_norm: dn,
+                        alpha: 0.0,
+                        factorized,
+                    });
+                }
                 return StepOutcome::Converged {
                     residual_norm: rn,
                     energy,
@@ -853,8 +885,9 @@ impl NewtonSolver {
             }
             last_increment = alpha * dn;
             if iteration == 0 {
-                first_increment = last_increment;
+                first_increment = dn;
             }
+            moved_since_factorization += last_increment;
             last_alpha = alpha;
             step_increment_sq += last_increment * last_increment;
             if cfg.log_iterations {
@@ -864,6 +897,7 @@ impl NewtonSolver {
                     residual_norm: rn,
                     increment_norm: last_increment,
                     alpha,
+                    factorized,
                 });
             }
             std::mem::swap(&mut self.residual, &mut self.trial_residual);

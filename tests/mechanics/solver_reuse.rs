@@ -279,3 +279,43 @@ fn the_condition_estimate_runs_once_per_step_and_for_the_tangent() {
         after.condition_estimates + 1
     );
 }
+
+/// A sudden 10 % stretch with 10 % shear of the small network in one step line-searches
+/// (α = 1/4, 1/2 in several iterations): with the near-converged rule the solve ends where a
+/// factorisation per iteration does, with fewer factorisations, and its iteration log says
+/// which iterations factorised (as many as the report counts).
+#[test]
+fn a_line_searched_step_keeping_factorisations_ends_where_the_plain_solver_does() {
+    let g = network();
+    let mut f = stretch(0.1);
+    f[(0, 1)] = 0.1;
+    let run = |keep_below: f64| {
+        let mut c = config_keeping(None, keep_below);
+        c.log_iterations = true;
+        let mut s = solver(&g, Effects::default(), c);
+        let r = s.advance(&f, 1.0, 1.0).unwrap().newton;
+        (s, r)
+    };
+    let (plain, a) = run(0.0);
+    let (keeping, b) = run(NewtonConfig::network().keep_factorization_below);
+    assert!(
+        b.log.iter().any(|i| i.alpha < 1.0),
+        "no line search: {:?}",
+        b.log
+    );
+    for r in [&a, &b] {
+        let logged = r.log.iter().filter(|i| i.factorized).count();
+        assert_eq!(logged, r.factorizations, "{:?}", r.log);
+    }
+    assert_eq!(a.factorizations, a.iterations);
+    assert!(
+        b.factorizations < a.factorizations,
+        "{} vs {}",
+        b.factorizations,
+        a.factorizations
+    );
+    let (pa, pb) = (plain.stress().unwrap(), keeping.stress().unwrap());
+    assert!(rel(&pa, &pb) < 1e-7, "P {pa} vs {pb}");
+    let dx = largest_position_difference(&plain, &keeping);
+    assert!(dx < 1e-7, "positions differ by {dx:e} µm");
+}
