@@ -779,16 +779,17 @@ impl NewtonSolver {
             // tol_r = 10⁻⁸), and there the residual no longer falls: taking the correction
             // would only start a line search through round-off (measured at 245 µm: 7 more
             // iterations of halvings per step, each with its tangent, for nothing).
+            let record = move |increment_norm: f64, alpha: f64| IterationRecord {
+                lambda: lambda1,
+                iteration,
+                residual_norm: rn,
+                increment_norm,
+                alpha,
+                factorized,
+            };
             if dn <= du_tol && rn <= 1e4 * r_tol {
                 if cfg.log_iterations {
-                    report.log.push(IterationRecord {
-                        lambda: lambda1,
-                        iteration,
-                        residual_norm: rn,
-                        increment_norm: dn,
-                        alpha: 0.0,
-                        factorized,
-                    });
+                    report.log.push(record(dn, 0.0));
                 }
                 return StepOutcome::Converged {
                     residual_norm: rn,
@@ -891,14 +892,7 @@ impl NewtonSolver {
             last_alpha = alpha;
             step_increment_sq += last_increment * last_increment;
             if cfg.log_iterations {
-                report.log.push(IterationRecord {
-                    lambda: lambda1,
-                    iteration,
-                    residual_norm: rn,
-                    increment_norm: last_increment,
-                    alpha,
-                    factorized,
-                });
+                report.log.push(record(last_increment, alpha));
             }
             std::mem::swap(&mut self.residual, &mut self.trial_residual);
             have_tangent_at_state = accepted_full;

@@ -70,7 +70,7 @@ pub enum Predictor {
     /// [`Predictor::Extrapolated`], and at second order (the parabola through the last three
     /// converged states) on the steps after one whose own second-order prediction would have
     /// come closer than the first-order one: for smooth loading, where a step's first
-    /// correction is then 5–20× smaller. Keeps the last two steps' second difference in the
+    /// correction is then several times smaller (5–30× on the 40–100 µm networks). Keeps the last two steps' second difference in the
     /// state (six more numbers per node). Not for scenes with cells, whose steps are driven by
     /// events rather than by the load's history.
     SecondOrder,
@@ -289,13 +289,7 @@ impl Rve {
         let Some(inc) = state.last_increment.take() else {
             return;
         };
-        let scale = if dt > 0.0 && inc.dt > 0.0 {
-            dt / inc.dt
-        } else if dt == 0.0 && inc.dt == 0.0 && inc.df.norm_squared() > 0.0 {
-            df.dot(&inc.df) / inc.df.norm_squared()
-        } else {
-            0.0
-        };
+        let scale = extrapolation_scale(&inc, &df, dt);
         if scale > 0.0 && scale.is_finite() && !inc.is_zero() {
             let scale = scale.min(MAX_EXTRAPOLATION);
             self.counters.predictor_trials += 1;
@@ -314,7 +308,7 @@ impl Rve {
                     // The parabola through the last three converged states, at h = s·hₙ past
                     // the last: Δ = s·Δₙ + s(s + 1)/(1 + hₙ₋₁/hₙ)·(Δₙ − (hₙ/hₙ₋₁)·Δₙ₋₁).
                     Some(c) => {
-                        let k = scale * (scale + 1.0) / (c.ratio + 1.0);
+                        let k = parabola_weight(scale, c.ratio);
                         for (i, (x, q)) in nodes
                             .positions
                             .iter_mut()
@@ -1024,26 +1018,36 @@ fn path_f(f0: &Matrix3<f64>, f1: &Matrix3<f64>, lambda: f64) -> Matrix3<f64> {
     r * (u0 * (1.0 - lambda) + u1 * lambda)
 }
 
-/// The step measure h of the second-order predictor: Δt with the drag, ‖ΔF‖ in quasi-static
-/// mode (0: nothing to extrapolate by).
-fn step_measure(inc: &StepIncrement) -> f64 {
-    if inc.dt > 0.0 {
-        inc.dt
+/// How many of step `last` a step of ΔF = `df` over `dt` (s) is, s = hₙ₊₁/hₙ for the
+/// extrapolating predictors (docs/MODEL.md §4): with the drag Δt/Δt_last (the fluctuation moves
+/// at the rate it moved), in quasi-static mode the projection ⟨ΔF, ΔF_last⟩/‖ΔF_last‖² (it
+/// follows the load); 0 when the two steps are of different kinds or the last had no length.
+fn extrapolation_scale(last: &StepIncrement, df: &Matrix3<f64>, dt: f64) -> f64 {
+    if dt > 0.0 && last.dt > 0.0 {
+        dt / last.dt
+    } else if dt == 0.0 && last.dt == 0.0 && last.df.norm_squared() > 0.0 {
+        df.dot(&last.df) / last.df.norm_squared()
     } else {
-        inc.df.norm()
+        0.0
     }
+}
+
+/// The weight of the curvature Cₙ = Δₙ − Δₙ₋₁/r in the second-order prediction
+/// Δₙ₊₁ = s·Δₙ + w·Cₙ of the parabola through the last three states, for a next step of s = hₙ₊₁/hₙ
+/// and the last two of r = hₙ₋₁/hₙ: w = s(s + 1)/(r + 1) (exact for motion quadratic in h).
+fn parabola_weight(s: f64, r: f64) -> f64 {
+    s * (s + 1.0) / (r + 1.0)
 }
 
 /// The curvature of step `new` after step `last` (see [`Curvature`]), with the retrospective
 /// test of whether the second-order prediction of `new` (from `last` and its own curvature)
-/// came closer to it than the first-order one; `None` when `last` moved nothing or the steps
-/// are of different kinds.
+/// came closer to it than the first-order one; `None` when `last` moved nothing or `new` is
+/// not a step forward of the same kind ([`extrapolation_scale`] not positive).
 fn second_difference(last: &StepIncrement, new: &StepIncrement) -> Option<Curvature> {
-    let (h_last, h_new) = (step_measure(last), step_measure(new));
-    if (last.dt > 0.0) != (new.dt > 0.0) || !(h_last > 0.0 && h_new > 0.0) || last.is_zero() {
+    let s = extrapolation_scale(last, &new.df, new.dt);
+    if !(s > 0.0 && s.is_finite()) || last.is_zero() {
         return None;
     }
-    let s = h_new / h_last;
     let d2w: Vec<Vector3<f64>> = new
         .dw
         .iter()
@@ -1058,7 +1062,7 @@ fn second_difference(last: &StepIncrement, new: &StepIncrement) -> Option<Curvat
         .collect();
     // d2w is the first-order prediction's error; the second order's adds the last curvature.
     let pays = last.curvature.as_ref().is_some_and(|c| {
-        let k = s * (s + 1.0) / (c.ratio + 1.0);
+        let k = parabola_weight(s, c.ratio);
         let first: f64 = d2w.iter().map(|d| d.norm_squared()).sum();
         let second: f64 = d2w
             .iter()
@@ -1070,7 +1074,37 @@ fn second_difference(last: &StepIncrement, new: &StepIncrement) -> Option<Curvat
     Some(Curvature {
         d2w,
         d2q,
-        ratio: h_last / h_new,
+        ratio: 1.0 / s,
         pays,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parabola_weight;
+
+    /// For motion quadratic in the step measure, x(h) = a + b·h + c·h², the second-order
+    /// prediction of the next increment from the last two is exact, whatever the three steps'
+    /// lengths.
+    #[test]
+    fn the_parabola_weight_predicts_quadratic_motion_exactly() {
+        let x = |h: f64| 0.3 - 1.7 * h + 2.9 * h * h;
+        for (h1, h2, h3) in [
+            (1.0, 1.0, 1.0),
+            (0.5, 1.0, 2.0),
+            (1.3, 0.4, 0.9),
+            (2.0, 1.0, 0.25),
+        ] {
+            let (t0, t1, t2, t3) = (0.2, 0.2 + h1, 0.2 + h1 + h2, 0.2 + h1 + h2 + h3);
+            let (d1, d2, d3) = (x(t1) - x(t0), x(t2) - x(t1), x(t3) - x(t2));
+            let (s, r) = (h3 / h2, h1 / h2);
+            let predicted = s * d2 + parabola_weight(s, r) * (d2 - d1 / r);
+            assert!(
+                (predicted - d3).abs() <= 1e-12 * d3.abs().max(1.0),
+                "steps {h1}, {h2}, {h3}: {predicted} vs {d3}"
+            );
+            // …and the first-order one is not (the case tests something).
+            assert!((s * d2 - d3).abs() > 1e-3, "{h1}, {h2}, {h3}");
+        }
+    }
 }

@@ -157,9 +157,9 @@ pub struct StepIncrement {
 }
 
 /// The second difference of the nodal unknowns over the last two converged steps n−1 and n,
-/// against the step measure h (Δt with the drag, ‖ΔF‖ in quasi-static mode): the change of step
-/// n less the first-order extrapolation of step n−1's, Δₙ − (hₙ/hₙ₋₁)·Δₙ₋₁ (docs/MODEL.md §4,
-/// "Predictor").
+/// against the step measure h (Δt with the drag; in quasi-static mode the load, hₙ/hₙ₋₁ the
+/// projection of ΔFₙ on ΔFₙ₋₁): the change of step n less the first-order extrapolation of
+/// step n−1's, Δₙ − (hₙ/hₙ₋₁)·Δₙ₋₁ (docs/MODEL.md §4, "Second-order predictor").
 #[derive(Clone, Debug, PartialEq)]
 pub struct Curvature {
     /// Of each node's fluctuation (µm).

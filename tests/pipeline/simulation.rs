@@ -492,6 +492,27 @@ fn ramp(
     Simulation::new(scene, g).unwrap()
 }
 
+/// 1-s steps through the host's interface, with the drag, from `predictor`, to
+/// F = I + k·`size`·(e₃⊗e₃ + ½ e₁⊗e₂) for each k of `steps`: the stress at the end and the
+/// predictor's counters.
+fn reversal(
+    g: &RveGeometry,
+    predictor: homeostat::rve::Predictor,
+    steps: &[f64],
+    size: f64,
+) -> (Matrix3<f64>, homeostat::rve::WorkspaceCounters) {
+    let mut scene = scene("[effects.drag]\nviscosity = 6.9e-4\n");
+    scene.solver.predictor = predictor;
+    let mut sim = Simulation::new(scene, g).unwrap();
+    for k in steps {
+        let mut f = Matrix3::identity();
+        f[(2, 2)] += size * k;
+        f[(0, 1)] += 0.5 * size * k;
+        sim.advance_under(&f, 1.0).unwrap();
+    }
+    (sim.stress().unwrap(), sim.solver.rve.workspace_counters())
+}
+
 /// The extrapolating predictor (docs/MODEL.md §4) changes only where Newton starts: on a smooth
 /// ramp, with the drag and quasi-statically (load steps), it reaches the affine predictor's
 /// stress to the Newton tolerance in fewer iterations; a step at rest tries nothing.
@@ -529,18 +550,7 @@ fn the_extrapolating_predictor_keeps_the_answer_and_saves_newton_iterations() {
     // A reversal (three steps up, three down, through the host's interface): at the turn the
     // last increment points the wrong way, its residual is larger, and the affine predictor is
     // kept; the path ends where the affine predictor's does.
-    let reversal = |predictor: Predictor| {
-        let mut scene = scene("[effects.drag]\nviscosity = 6.9e-4\n");
-        scene.solver.predictor = predictor;
-        let mut sim = Simulation::new(scene, &g).unwrap();
-        for k in [1.0, 2.0, 3.0, 2.0, 1.0, 0.0] {
-            let mut f = Matrix3::identity();
-            f[(2, 2)] += 0.004 * k;
-            f[(0, 1)] += 0.002 * k;
-            sim.advance_under(&f, 1.0).unwrap();
-        }
-        (sim.stress().unwrap(), sim.solver.rve.workspace_counters())
-    };
+    let reversal = |predictor| reversal(&g, predictor, &[1.0, 2.0, 3.0, 2.0, 1.0, 0.0], 0.004);
     let (p_affine, _) = reversal(Predictor::Affine);
     let (p, c) = reversal(Predictor::Extrapolated);
     assert!(
@@ -598,18 +608,8 @@ fn the_second_order_predictor_keeps_the_answer_and_saves_iterations_over_the_fir
     }
     // A reversal after eight steps up (second order by then): at the turn the parabola points
     // the wrong way; the path ends where the affine predictor's does.
-    let reversal = |predictor: Predictor| {
-        let mut scene = scene("[effects.drag]\nviscosity = 6.9e-4\n");
-        scene.solver.predictor = predictor;
-        let mut sim = Simulation::new(scene, &g).unwrap();
-        for k in [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 7.0, 6.0, 5.0, 4.0] {
-            let mut f = Matrix3::identity();
-            f[(2, 2)] += 0.002 * k;
-            f[(0, 1)] += 0.001 * k;
-            sim.advance_under(&f, 1.0).unwrap();
-        }
-        (sim.stress().unwrap(), sim.solver.rve.workspace_counters())
-    };
+    let steps = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 7.0, 6.0, 5.0, 4.0];
+    let reversal = |predictor| reversal(&g, predictor, &steps, 0.002);
     let (p_affine, _) = reversal(Predictor::Affine);
     let (p, c) = reversal(Predictor::SecondOrder);
     assert!(c.predictor_second_order >= 2, "{c:?}");
