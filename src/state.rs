@@ -413,14 +413,7 @@ impl StateWire {
                 return bad(format!("counter {name} = {v}"));
             }
         }
-        let mut positions = Vec::with_capacity(num_nodes);
-        for (i, p) in self.positions.iter().enumerate() {
-            let x = Vector3::new(p[0], p[1], p[2]);
-            if !(x.iter().all(|v| v.is_finite()) && x.norm() <= position_bound) {
-                return bad(format!("node {i} at {x:?} (bound {position_bound:e} µm)"));
-            }
-            positions.push(x);
-        }
+        let positions = bounded_vectors(&self.positions, position_bound, "position")?;
         let triads = unit_quaternions(&self.triads, "triad")?;
         let last_increment = match self.last_increment {
             None => None,
@@ -450,12 +443,14 @@ impl StateWire {
                         if !(c.ratio.is_finite() && c.ratio > 0.0) {
                             return bad(format!("last curvature: step ratio {}", c.ratio));
                         }
+                        // Δₙ − s·Δₙ₋₁ with s = 1/ratio, each Δ within its own bound (a
+                        // rotation vector log Δq within π).
+                        let reach = 1.0 + 1.0 / c.ratio;
                         Some(Curvature {
-                            d2w: bounded_vectors(&c.d2w, position_bound, "last curvature")?,
-                            // Rotation vectors of increments of unit quaternions: |log Δq| ≤ 2π.
+                            d2w: bounded_vectors(&c.d2w, position_bound * reach, "last curvature")?,
                             d2q: bounded_vectors(
                                 &c.d2q,
-                                8.0 * std::f64::consts::PI,
+                                std::f64::consts::PI * reach * (1.0 + 1e-12),
                                 "last rotation curvature",
                             )?,
                             ratio: c.ratio,
