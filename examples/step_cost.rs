@@ -63,6 +63,10 @@ struct Args {
     /// `solver.predictor` (`affine`, `extrapolated`, `second_order`; default: the preset's).
     #[arg(long)]
     predictor: Option<String>,
+    /// `solver.condense`: condense the fiber-interior nodes out before the factorisation
+    /// (`true`, `false`; default: the preset's).
+    #[arg(long)]
+    condense: Option<bool>,
 }
 
 /// What one kind of step cost, per step.
@@ -87,6 +91,9 @@ fn scene(name: &str, edge: f64, args: &Args) -> Result<Scene> {
     let mut s = Scene::preset(name).with_context(|| format!("no preset {name}"))?;
     s.solver.factorization_reuse = args.reuse;
     s.solver.factorization_reuse_across_steps = args.across_steps;
+    if let Some(c) = args.condense {
+        s.solver.condense = c;
+    }
     if let Some(p) = &args.predictor {
         s.solver.predictor = toml::Value::String(p.clone())
             .try_into()
@@ -169,6 +176,13 @@ fn time_steps(
         cost.krylov
             .push(after.krylov_iterations - before.krylov_iterations);
     }
+    if residuals {
+        let l = sim.solver.linear_solver_counters();
+        eprintln!(
+            "linear solver: {} DOFs, factorised dimension {}, nnz(factor) {}, {} nodes condensed, {:.3e} multiply–adds per factorisation",
+            l.dimension, l.reduced_dimension, l.nnz_factor, l.condensed_nodes, l.factor_flops as f64
+        );
+    }
     cost.cholesky = cholesky_seconds(sim)?;
     cost.adhesions = sim
         .effect_outputs()
@@ -210,10 +224,12 @@ fn main() -> Result<()> {
     let args = Args::parse();
     anyhow::ensure!(args.steps > 0, "--steps must be at least 1");
     println!(
-        "factorisation reuse budget {} (0: a factorisation per Newton iteration), across steps: {}, predictor: {}\n",
+        "factorisation reuse budget {} (0: a factorisation per Newton iteration), across steps: {}, predictor: {}, condensed: {}\n",
         args.reuse,
         args.across_steps,
-        args.predictor.as_deref().unwrap_or("the preset's")
+        args.predictor.as_deref().unwrap_or("the preset's"),
+        args.condense
+            .map_or("the preset's".to_string(), |c| c.to_string())
     );
     println!("| box | nodes | DOFs | step | median wall (s) | each step's wall (s) | Newton its | factorisations | GMRES its | one Cholesky factorisation (s) | wall / Cholesky | FAs |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");

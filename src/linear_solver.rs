@@ -3283,6 +3283,36 @@ mod tests {
         }
     }
 
+    /// A single fiber is one chain: series reduction would eliminate every node. The solver
+    /// then factorises the whole system (nothing condensed) and solves it exactly, where an
+    /// empty Schur complement once failed its condition estimate.
+    #[test]
+    fn a_single_fiber_is_not_condensed_away() {
+        let mut rng = ChaCha8Rng::seed_from_u64(33);
+        let n_nodes = 9;
+        let mut edges: Vec<(usize, usize)> = (0..n_nodes - 1).map(|i| (i, i + 1)).collect();
+        edges.extend((0..n_nodes - 2).step_by(2).map(|i| (i, i + 2)));
+        edges.sort_unstable();
+        for c in [
+            cfg(Factorization::Lu, Ordering::Amd),
+            gmres_cfg(Factorization::Ldlt),
+        ] {
+            let a = block_matrix(n_nodes, &edges, false, true, 0.0, &mut rng);
+            let b: Vec<f64> = (0..a.nrows())
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let mut s = LinearSolver::new(condensed(c));
+            s.analyze(a.symbolic()).unwrap();
+            assert_eq!(s.counters().condensed_nodes, 0, "{c:?}");
+            assert_eq!(s.counters().reduced_dimension, n_nodes * BS, "{c:?}");
+            s.factor(a.as_ref()).unwrap();
+            let mut x = b.clone();
+            s.solve_in_place(&mut x).unwrap();
+            let res = rel_residual(&a, &x, &b);
+            assert!(res < 1e-10, "{c:?}: residual {res:e}");
+        }
+    }
+
     #[test]
     fn condensed_inertia_matches_dense_eigenvalues() {
         let mut rng = ChaCha8Rng::seed_from_u64(32);

@@ -185,6 +185,10 @@ impl NewtonConfig {
             linear_solver: LinearSolverConfig {
                 factorization: Factorization::Ldlt,
                 krylov: Some(KrylovConfig::default()),
+                // The fiber-interior nodes condensed out: measured with the second-order
+                // predictor, a step costs 5–13 % less at 40–150 µm for the same iterations
+                // (docs/BENCHMARKS.md, "Condensed fibers").
+                condense: true,
                 ..LinearSolverConfig::default()
             },
             // 1 µm (or 1 rad) per iteration: far above the corrections of a loading step of a

@@ -260,8 +260,9 @@ pub struct SolverConfig {
     pub factorization_reuse_across_steps: bool,
     /// `ldlt_gmres` and `lu`: condense the fiber-interior nodes out of every linear system
     /// before the factorisation and recover them after (exact;
-    /// [`crate::linear_solver::LinearSolverConfig::condense`]). Default false: measured, it
-    /// saves 17 % of a step at 60–100 µm and nothing at 150 µm (docs/BENCHMARKS.md).
+    /// [`crate::linear_solver::LinearSolverConfig::condense`]). Default true: measured with
+    /// the second-order predictor, a step costs 5–13 % less at 40–150 µm, with the same Newton
+    /// iterations (docs/BENCHMARKS.md, "Condensed fibers").
     pub condense: bool,
     /// The steps' first iterate: `"extrapolated"` (default: the last step's change of the
     /// fluctuation and rotations, scaled to the step, kept when it lowers the residual),
@@ -286,7 +287,7 @@ impl Default for SolverConfig {
             krylov_tolerance: crate::linear_solver::KrylovConfig::default().tolerance,
             factorization_reuse: 0.0,
             factorization_reuse_across_steps: false,
-            condense: false,
+            condense: true,
             predictor: crate::rve::Predictor::default(),
             mixed: MixedControlConfig::default(),
         }

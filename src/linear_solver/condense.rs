@@ -175,7 +175,8 @@ fn dofs(nodes: &[usize], bs: usize) -> Vec<usize> {
 
 impl Reduction {
     /// The condensation of `full` (blocks of `bs` DOFs), or `None` when no node can be
-    /// eliminated.
+    /// eliminated, or when every node would be (a network that is one chain, such as a single
+    /// fiber: nothing would be left to factorise, and such a system is small).
     pub(crate) fn new(full: &Pattern, bs: usize) -> Result<Option<Self>, LinearSolverError> {
         if full.row_idx.len() >= NONE32 as usize {
             return Ok(None);
@@ -198,6 +199,9 @@ impl Reduction {
             nodes.iter().for_each(|&v| is_elim[v] = true);
         }
         let kept: Vec<usize> = (0..n_nodes).filter(|&v| !is_elim[v]).collect();
+        if kept.is_empty() {
+            return Ok(None);
+        }
         let mut reduced_of = vec![NONE; n_nodes];
         for (r, &v) in kept.iter().enumerate() {
             reduced_of[v] = r;

@@ -443,9 +443,12 @@ fn factorization_reuse_reaches_the_linear_solver() {
 fn condensation_reaches_the_linear_solver_and_keeps_the_answer() {
     use homeostat::simulation::newton_config;
     let mut scene = Scene::default();
+    assert!(
+        newton_config(&scene).linear_solver.condense,
+        "on by default"
+    );
+    scene.solver.condense = false;
     assert!(!newton_config(&scene).linear_solver.condense);
-    scene.solver.condense = true;
-    assert!(newton_config(&scene).linear_solver.condense);
     let stress = |condense: bool| {
         let text = format!(
             "[rve]\nedge_length = 40.0\n[protocol]\nkind = \"uniaxial_strain\"\naxis = 3\n\
