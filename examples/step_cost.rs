@@ -67,6 +67,15 @@ struct Args {
     /// (`true`, `false`; default: the preset's).
     #[arg(long)]
     condense: Option<bool>,
+    /// Also time the reference Cholesky on all the pool's threads and check that its solution is
+    /// bitwise the sequential one (for `LinearSolverConfig::parallel_from_flops`).
+    #[arg(long)]
+    parallel_check: bool,
+    /// `LinearSolverConfig::parallel_from_flops`: factorisations of at least this many
+    /// multiply–adds run on all the pool's threads (`inf`: always sequential; default: the
+    /// network solver's threshold).
+    #[arg(long)]
+    parallel_from: Option<f64>,
 }
 
 /// What one kind of step cost, per step.
@@ -120,6 +129,7 @@ fn time_steps(
     steps: usize,
     residuals: bool,
     keep_below: Option<f64>,
+    parallel_check: bool,
     f_of: impl Fn(usize) -> Matrix3<f64>,
 ) -> Result<Cost> {
     sim.solver.newton_config().log_iterations = residuals;
@@ -179,11 +189,16 @@ fn time_steps(
     if residuals {
         let l = sim.solver.linear_solver_counters();
         eprintln!(
-            "linear solver: {} DOFs, factorised dimension {}, nnz(factor) {}, {} nodes condensed, {:.3e} multiply–adds per factorisation",
-            l.dimension, l.reduced_dimension, l.nnz_factor, l.condensed_nodes, l.factor_flops as f64
+            "linear solver: {} DOFs, factorised dimension {}, nnz(factor) {}, {} nodes condensed, {:.3e} multiply–adds per factorisation on {} threads",
+            l.dimension,
+            l.reduced_dimension,
+            l.nnz_factor,
+            l.condensed_nodes,
+            l.factor_flops as f64,
+            l.factor_threads
         );
     }
-    cost.cholesky = cholesky_seconds(sim)?;
+    cost.cholesky = cholesky_seconds(sim, parallel_check)?;
     cost.adhesions = sim
         .effect_outputs()
         .iter()
@@ -193,8 +208,9 @@ fn time_steps(
 }
 
 /// One Cholesky factorisation of ½(K+Kᵀ), K the system matrix of the last step at its
-/// converged state (the median of three, s).
-fn cholesky_seconds(sim: &mut Simulation) -> Result<f64> {
+/// converged state (the median of three, s, sequential); with `parallel_check`, also on all
+/// the pool's threads, printed with the multiply–adds and whether the solutions agree bitwise.
+fn cholesky_seconds(sim: &mut Simulation, parallel_check: bool) -> Result<f64> {
     let state = sim.solver.state.clone();
     let rve = &mut sim.solver.rve;
     let n = rve.num_nodes() * 6;
@@ -207,17 +223,38 @@ fn cholesky_seconds(sim: &mut Simulation) -> Result<f64> {
         min_rcond: None,
         reuse: None,
         condense: false,
+        parallel_from_flops: None,
         ..NewtonConfig::network().linear_solver
     });
     let pattern = rve.block_pattern();
     ls.analyze(pattern.symbolic())?;
-    let mut times = Vec::new();
-    for _ in 0..3 {
-        let t0 = Instant::now();
-        ls.factor(pattern.matrix(&k))?;
-        times.push(t0.elapsed().as_secs_f64());
+    let time = |ls: &mut LinearSolver| -> Result<(f64, Vec<f64>)> {
+        let mut times = Vec::new();
+        for _ in 0..3 {
+            let t0 = Instant::now();
+            ls.factor(pattern.matrix(&k))?;
+            times.push(t0.elapsed().as_secs_f64());
+        }
+        let mut x = r.clone();
+        ls.solve_in_place(&mut x)?;
+        Ok((median(&times), x))
+    };
+    let (seq, x_seq) = time(&mut ls)?;
+    if parallel_check {
+        ls.set_par(faer::Par::rayon(0))?;
+        let (par, x_par) = time(&mut ls)?;
+        let same = x_seq
+            .iter()
+            .zip(&x_par)
+            .all(|(a, b)| a.to_bits() == b.to_bits());
+        println!(
+            "  Cholesky of {} multiply–adds: {seq:.4} s sequential, {par:.4} s on {} threads ({:.2}×); solutions bitwise equal: {same}",
+            ls.counters().factor_flops,
+            rayon::current_num_threads(),
+            seq / par
+        );
     }
-    Ok(median(&times))
+    Ok(seq)
 }
 
 fn main() -> Result<()> {
@@ -256,6 +293,10 @@ fn main() -> Result<()> {
                 ),
                 other => anyhow::bail!("unknown kind {other} (rest, strain, cells)"),
             };
+            if let Some(from) = args.parallel_from {
+                let from = (from.is_finite()).then_some(from.max(0.0) as usize);
+                sim.solver.linear_solver().set_parallel_from_flops(from)?;
+            }
             let dofs = sim.solver.rve.block_pattern().num_dofs();
             let cost = time_steps(
                 &mut sim,
@@ -263,6 +304,7 @@ fn main() -> Result<()> {
                 args.steps,
                 args.residuals,
                 args.keep_below,
+                args.parallel_check,
                 |k| {
                     let mut f = Matrix3::identity();
                     f[(2, 2)] += ramp * (k + 1) as f64;

@@ -112,6 +112,12 @@ impl RveSolver {
         &mut self.newton.config
     }
 
+    /// The linear solver, for settings that do not change the answer (e.g.
+    /// [`crate::linear_solver::LinearSolver::set_parallel_from_flops`]).
+    pub fn linear_solver(&mut self) -> &mut crate::linear_solver::LinearSolver {
+        self.newton.linear_solver()
+    }
+
     /// The linear solver's cost counters (analyses, factorisations, solves) since construction.
     pub fn linear_solver_counters(&mut self) -> crate::linear_solver::LinearSolverCounters {
         self.newton.linear_solver().counters().clone()

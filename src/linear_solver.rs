@@ -93,6 +93,12 @@ pub struct LinearSolverConfig {
     /// Thread parallelism of the numeric factorisation (faer `Par::Seq` or `Par::rayon(n)`); the
     /// factors, hence the solutions, are bitwise the same for any setting. Solves are sequential.
     pub par: Par,
+    /// Numeric factorisations of at least this many multiply–adds
+    /// ([`LinearSolverCounters::factor_flops`], known from the symbolic analysis) run on all
+    /// threads of the current rayon pool (`Par::rayon(0)`) instead of `par`; `None`: always
+    /// `par`. Small factorisations lose to the threads' synchronisation, large ones gain; the
+    /// factors are bitwise the same either way (tested at 1–3 threads).
+    pub parallel_from_flops: Option<usize>,
     /// Relative pivot threshold (dimensionless): a pivot d_j of LLᵀ/LDLᵀ (d_j = L_jj² for LLᵀ)
     /// with |d_j| ≤ `pivot_tolerance`·max_i |S_ij| counts as zero, S = ½(K+Kᵀ).
     pub pivot_tolerance: f64,
@@ -198,6 +204,7 @@ impl Default for LinearSolverConfig {
             ordering: Ordering::NestedDissection,
             block_size: 6,
             par: Par::Seq,
+            parallel_from_flops: None,
             pivot_tolerance: 1e-12,
             min_rcond: Some(1e-12),
             krylov: None,
@@ -404,6 +411,9 @@ pub struct LinearSolverCounters {
     /// Multiply–adds of one numeric factorisation (from the symbolic structure; for LU an
     /// estimate, nnz(L+U)²/n).
     pub factor_flops: usize,
+    /// Threads the numeric factorisation of the analysed pattern runs on (1: sequential; see
+    /// [`LinearSolverConfig::parallel_from_flops`]).
+    pub factor_threads: usize,
     /// Time in [`LinearSolver::set_matrix`] (checks, copies, condensation), s.
     pub matrix_seconds: f64,
     /// Matrix updates ([`LinearSolver::update`]) that kept the held factorisation.
@@ -630,6 +640,9 @@ struct Inner {
     factor_mem: MemBuffer,
     solve_mem: MemBuffer,
     solve_mem_cols: usize,
+    /// Parallelism of the numeric factorisation ([`LinearSolverConfig::par`] or, above
+    /// [`LinearSolverConfig::parallel_from_flops`], the whole pool).
+    factor_par: Par,
     /// Values of the last [`LinearSolver::set_matrix`] in `pattern` (K, or its Schur
     /// complement), for the GMRES products and for refactorisations.
     k_values: Vec<f64>,
@@ -791,8 +804,26 @@ impl LinearSolver {
     /// re-sized for it); the held factorisation stays valid.
     pub fn set_par(&mut self, par: Par) -> Result<(), LinearSolverError> {
         self.config.par = par;
+        self.resize_factor_scratch()
+    }
+
+    /// Changes [`LinearSolverConfig::parallel_from_flops`] for later factorisations (the
+    /// factorisation scratch is re-sized); the held factorisation stays valid.
+    pub fn set_parallel_from_flops(
+        &mut self,
+        from: Option<usize>,
+    ) -> Result<(), LinearSolverError> {
+        self.config.parallel_from_flops = from;
+        self.resize_factor_scratch()
+    }
+
+    fn resize_factor_scratch(&mut self) -> Result<(), LinearSolverError> {
+        let flops = self.counters.factor_flops;
         if let Some(an) = self.analysis.as_mut() {
+            let par = factor_par(&self.config, flops);
             an.inner.factor_mem = alloc(factor_scratch(&an.inner.kernel, par))?;
+            an.inner.factor_par = par;
+            self.counters.factor_threads = par.degree();
         }
         Ok(())
     }
@@ -962,7 +993,9 @@ impl LinearSolver {
                 )
             }
         };
-        let factor_mem = alloc(factor_scratch(&kernel, cfg.par))?;
+        let flops = factor_flops(&kernel, nnz_factor, n);
+        let par = factor_par(&cfg, flops);
+        let factor_mem = alloc(factor_scratch(&kernel, par))?;
         let solve_mem = alloc(solve_scratch(&kernel, n, 1, SOLVE_PAR))?;
         let full_pattern = full.as_ref().unwrap_or(&pat);
         self.counters.dimension = n_full;
@@ -970,7 +1003,8 @@ impl LinearSolver {
         self.counters.nnz_factor = nnz_factor;
         self.counters.reduced_dimension = n;
         self.counters.condensed_nodes = reduction.as_ref().map_or(0, |r| r.eliminated_nodes());
-        self.counters.factor_flops = factor_flops(&kernel, nnz_factor, n);
+        self.counters.factor_flops = flops;
+        self.counters.factor_threads = par.degree();
         let mut k_values = Vec::new();
         k_values
             .try_reserve_exact(pat.row_idx.len())
@@ -986,6 +1020,7 @@ impl LinearSolver {
                 factor_mem,
                 solve_mem,
                 solve_mem_cols: 1,
+                factor_par: par,
                 k_values,
                 symmetric_operator,
             },
@@ -1180,6 +1215,7 @@ impl LinearSolver {
         } = an;
         let reduction = &*reduction;
         let an = inner;
+        let par = an.factor_par;
         let n = an.pattern.n;
         let a_val = &an.k_values[..];
         let a_ref = SparseColMatRef::new(
@@ -1214,13 +1250,8 @@ impl LinearSolver {
                         },
                     ));
                 }
-                match symbolic.factorize_numeric_lu(
-                    numeric,
-                    a_ref,
-                    cfg.par,
-                    stack,
-                    Default::default(),
-                ) {
+                match symbolic.factorize_numeric_lu(numeric, a_ref, par, stack, Default::default())
+                {
                     Ok(_) => {}
                     Err(LuError::SymbolicSingular { index }) => {
                         let dof = symbolic.col_perm().arrays().0[index];
@@ -1263,7 +1294,7 @@ impl LinearSolver {
                     at_ref,
                     col_perm,
                     symbolic,
-                    cfg.par,
+                    par,
                     stack,
                     Default::default(),
                 ) {
@@ -1344,7 +1375,7 @@ impl LinearSolver {
                             s_ref,
                             Side::Lower,
                             LltRegularization::default(),
-                            cfg.par,
+                            par,
                             stack,
                             Default::default(),
                         );
@@ -1378,7 +1409,7 @@ impl LinearSolver {
                                     s_ref,
                                     Side::Lower,
                                     LdltRegularization::default(),
-                                    cfg.par,
+                                    par,
                                     stack,
                                     Default::default(),
                                 );
@@ -1411,7 +1442,7 @@ impl LinearSolver {
                             s_ref,
                             Side::Lower,
                             LdltRegularization::default(),
-                            cfg.par,
+                            par,
                             stack,
                             Default::default(),
                         );
@@ -1945,6 +1976,14 @@ fn cholesky_nnz(symbolic: &SymbolicCholesky<usize>) -> usize {
 /// Multiply–adds of one numeric factorisation: Σ_j c_j² over the column counts c_j of L for
 /// LLᵀ/LDLᵀ (supernode by supernode); for LU, whose fill depends on the pivots, the estimate
 /// nnz(L+U)²/n.
+/// The parallelism of a numeric factorisation of `flops` multiply–adds under `cfg`.
+fn factor_par(cfg: &LinearSolverConfig, flops: usize) -> Par {
+    match cfg.parallel_from_flops {
+        Some(t) if flops >= t => Par::rayon(0),
+        _ => cfg.par,
+    }
+}
+
 fn factor_flops(kernel: &Kernel, nnz_factor: usize, n: usize) -> usize {
     match kernel {
         Kernel::Symmetric { symbolic, .. } => match symbolic.raw() {
@@ -3176,12 +3215,58 @@ mod tests {
                 (x, s.counters().last_rcond)
             };
             let (x1, r1) = run(Par::Seq);
-            let (x2, r2) = run(Par::rayon(2));
-            assert!(
-                x1.iter().zip(&x2).all(|(p, q)| p.to_bits() == q.to_bits()),
-                "{f:?}/{o:?}: solutions differ between 1 and 2 threads"
-            );
-            assert_eq!(r1.map(f64::to_bits), r2.map(f64::to_bits));
+            for threads in [2, 3, 4] {
+                let (x2, r2) = run(Par::rayon(threads));
+                assert!(
+                    x1.iter().zip(&x2).all(|(p, q)| p.to_bits() == q.to_bits()),
+                    "{f:?}/{o:?}: solutions differ between 1 and {threads} threads"
+                );
+                assert_eq!(r1.map(f64::to_bits), r2.map(f64::to_bits));
+            }
+        }
+    }
+
+    /// `parallel_from_flops` switches a large factorisation to the whole rayon pool and a small
+    /// one not, and the solution is bitwise the sequential one.
+    #[test]
+    fn large_factorisations_run_on_the_pool_with_the_same_bits() {
+        let m = 9;
+        let a = block_matrix(
+            m * m * m,
+            &lattice_edges(m),
+            false,
+            true,
+            0.0,
+            &mut ChaCha8Rng::seed_from_u64(13),
+        );
+        let b: Vec<f64> = (0..a.nrows())
+            .map(|i| ((i * 104729) % 97) as f64 / 97.0 - 0.5)
+            .collect();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        let run = |from: Option<usize>| {
+            pool.install(|| {
+                let mut s = LinearSolver::new(LinearSolverConfig {
+                    parallel_from_flops: from,
+                    ..gmres_cfg(Factorization::Ldlt)
+                });
+                s.analyze(a.symbolic()).unwrap();
+                s.factor(a.as_ref()).unwrap();
+                let mut x = b.clone();
+                s.solve_in_place(&mut x).unwrap();
+                (x, s.counters().factor_threads, s.counters().factor_flops)
+            })
+        };
+        let (x_seq, threads, flops) = run(None);
+        assert_eq!(threads, 1);
+        let (x_small, threads_small, _) = run(Some(flops + 1));
+        assert_eq!(threads_small, 1, "below the threshold: sequential");
+        let (x_par, threads_par, _) = run(Some(flops));
+        assert_eq!(threads_par, 3, "at the threshold: the pool's three threads");
+        for x in [&x_small, &x_par] {
+            assert!(x_seq.iter().zip(x).all(|(p, q)| p.to_bits() == q.to_bits()));
         }
     }
 
