@@ -97,7 +97,7 @@ pub struct LinearSolverConfig {
     /// ([`LinearSolverCounters::factor_flops`], known from the symbolic analysis) run on all
     /// threads of the current rayon pool (`Par::rayon(0)`) instead of `par`; `None`: always
     /// `par`. Small factorisations lose to the threads' synchronisation, large ones gain; the
-    /// factors are bitwise the same either way (tested at 1–3 threads).
+    /// factors are bitwise the same either way (tested at 1–4 threads).
     pub parallel_from_flops: Option<usize>,
     /// Relative pivot threshold (dimensionless): a pivot d_j of LLᵀ/LDLᵀ (d_j = L_jj² for LLᵀ)
     /// with |d_j| ≤ `pivot_tolerance`·max_i |S_ij| counts as zero, S = ½(K+Kᵀ).
@@ -1973,9 +1973,6 @@ fn cholesky_nnz(symbolic: &SymbolicCholesky<usize>) -> usize {
     }
 }
 
-/// Multiply–adds of one numeric factorisation: Σ_j c_j² over the column counts c_j of L for
-/// LLᵀ/LDLᵀ (supernode by supernode); for LU, whose fill depends on the pivots, the estimate
-/// nnz(L+U)²/n.
 /// The parallelism of a numeric factorisation of `flops` multiply–adds under `cfg`.
 fn factor_par(cfg: &LinearSolverConfig, flops: usize) -> Par {
     match cfg.parallel_from_flops {
@@ -1984,6 +1981,9 @@ fn factor_par(cfg: &LinearSolverConfig, flops: usize) -> Par {
     }
 }
 
+/// Multiply–adds of one numeric factorisation: Σ_j c_j² over the column counts c_j of L for
+/// LLᵀ/LDLᵀ (supernode by supernode); for LU, whose fill depends on the pivots, the estimate
+/// nnz(L+U)²/n.
 fn factor_flops(kernel: &Kernel, nnz_factor: usize, n: usize) -> usize {
     match kernel {
         Kernel::Symmetric { symbolic, .. } => match symbolic.raw() {
