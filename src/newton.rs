@@ -193,9 +193,9 @@ impl NewtonConfig {
                 // 2.1·10⁷ multiply–adds (40 µm) 0.4–0.6× as fast on two threads as on one, of
                 // 5.4·10⁹ (100 µm) 1.05×, of 6.8·10¹⁰ (150 µm) 1.4×, of 1.4·10¹² (245 µm) 1.7×,
                 // with the same bits. Whole 0.2 % steps at 150 µm: +5 % and −10 % in two pairs
-                // of runs (unresolved), so it stays sequential there; at 245 µm the in-loop
-                // factorisations took 32–39 s against ≈ 42 s (docs/BENCHMARKS.md, "Parallel
-                // factorisation of large systems").
+                // of runs (unresolved), so it stays sequential there; at 245 µm a step took
+                // 59–61 s against 84 s (docs/BENCHMARKS.md, "Parallel factorisation of large
+                // systems").
                 parallel_from_flops: Some(100_000_000_000),
                 ..LinearSolverConfig::default()
             },
