@@ -197,6 +197,9 @@ fn time_steps(
             l.factor_flops as f64,
             l.factor_threads
         );
+        if let Some((_, peak_mb)) = homeostat::study::measure::process_usage() {
+            eprintln!("peak RSS before the reference Cholesky: {peak_mb:.0} MB");
+        }
     }
     cost.cholesky = cholesky_seconds(sim, parallel_check)?;
     cost.adhesions = sim

@@ -1111,6 +1111,12 @@ impl LinearSolver {
         } else {
             Err(LinearSolverError::NoMatrix)
         };
+        clear_upper_vector_state();
+        if let Some(an) = &self.analysis {
+            if matches!(an.inner.factor_par, Par::Rayon(_)) {
+                rayon::broadcast(|_| clear_upper_vector_state());
+            }
+        }
         self.counters.factor_seconds += t0.elapsed().as_secs_f64();
         match result {
             Ok(()) => {
@@ -1971,6 +1977,31 @@ fn cholesky_nnz(symbolic: &SymbolicCholesky<usize>) -> usize {
                 .sum()
         }
     }
+}
+
+/// Clears the upper halves of this thread's vector registers (`vzeroupper`), after faer ran
+/// on it: after every factorisation on the calling thread, and after a parallel one on every
+/// thread of the pool.
+///
+/// faer's x86 matrix-multiply kernels (crate `private-gemm-x86`) are generated assembly that
+/// returns with the upper halves of the vector registers dirty. Our own element code is compiled
+/// for baseline x86-64, so its scalar SSE instructions then merge with the stale upper halves, a
+/// false dependency on every instruction: on this project's 2-core AMD EPYC machine a pool thread
+/// that had helped factorise ran the beam assembly 2× slower until something cleared the state
+/// (docs/BENCHMARKS.md, *Parallel factorisation*). It costs one instruction, and nothing on
+/// a machine without AVX.
+fn clear_upper_vector_state() {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx") {
+        // SAFETY: the CPU has AVX (checked just above), the only requirement of the function.
+        unsafe { zero_upper_avx() }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn zero_upper_avx() {
+    std::arch::x86_64::_mm256_zeroupper();
 }
 
 /// The parallelism of a numeric factorisation of `flops` multiply–adds under `cfg`.

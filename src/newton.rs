@@ -191,12 +191,11 @@ impl NewtonConfig {
                 condense: true,
                 // Measured on the RVE's matrices (1.5 mg/ml, 2 threads), a Cholesky alone: of
                 // 2.1·10⁷ multiply–adds (40 µm) 0.4–0.6× as fast on two threads as on one, of
-                // 5.4·10⁹ (100 µm) 1.05×, of 6.8·10¹⁰ (150 µm) 1.4×, of 1.4·10¹² (245 µm) 1.7×,
-                // with the same bits. Whole 0.2 % steps at 150 µm: +5 % and −10 % in two pairs
-                // of runs (unresolved), so it stays sequential there; at 245 µm a step took
-                // 59–61 s against 84 s (docs/BENCHMARKS.md, "Parallel factorisation of large
-                // systems").
-                parallel_from_flops: Some(100_000_000_000),
+                // 1.3·10⁹ (80 µm) 0.89×, of 5.4·10⁹ (100 µm) 1.16×, of 6.8·10¹⁰ (150 µm) 1.4×,
+                // of 1.4·10¹² (245 µm) 1.7×, with the same bits. Whole 0.2 % steps (condensed,
+                // 4.7·10⁹ at 100 µm): 3 % less at 100 µm, 21 % at 150 µm, 30 % at 245 µm
+                // (docs/BENCHMARKS.md, "Parallel factorisation of large systems").
+                parallel_from_flops: Some(3_000_000_000),
                 ..LinearSolverConfig::default()
             },
             // 1 µm (or 1 rad) per iteration: far above the corrections of a loading step of a
